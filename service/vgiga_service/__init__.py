@@ -1,0 +1,1 @@
+"""The stateless vgiga server: model repository, REST (FastAPI) and gRPC transports."""

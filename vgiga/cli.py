@@ -1,0 +1,111 @@
+"""The `vgiga` command line: one program, one subcommand per job.
+
+Each component registers its subcommands in a light `commands` module (argparse only,
+no heavy imports), naming a handler "module:function" and the extra it needs. The
+handler is imported only when its subcommand runs, so `vgiga --help` and the client
+subcommands work on a client-only install, and a subcommand whose extra is missing says
+which extra to install instead of printing a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Callable, Sequence
+
+# Components that contribute subcommands. Order = order in `vgiga --help`.
+COMMAND_MODULES = (
+    "vgiga_sim.commands",
+    "vgiga.commands",
+    "vgiga_service.commands",
+    "vgiga_client.commands",
+)
+
+# Third-party top-level modules that each extra brings.
+EXTRA_MODULES = {
+    "core": {"torch", "safetensors", "scipy", "skimage", "tqdm", "matplotlib"},
+    "service": {"fastapi", "uvicorn", "pydantic", "grpc_health", "grpc_reflection",
+                "prometheus_client", "torch", "safetensors", "scipy", "skimage"},
+    "sim": {"pybullet", "pybullet_data", "open3d", "scipy", "trimesh", "tqdm", "matplotlib"},
+    "ray": {"ray"},
+}
+
+
+class MissingExtraError(RuntimeError):
+    """A subcommand needs an optional dependency group that is not installed."""
+
+
+def add_command(
+    sub: argparse._SubParsersAction,
+    name: str,
+    *,
+    handler: str,
+    extra: str | None,
+    help: str,
+    description: str | None = None,
+) -> argparse.ArgumentParser:
+    """Add a subcommand whose implementation is `handler` ("module:function")."""
+    parser = sub.add_parser(
+        name,
+        help=help,
+        description=description or help,
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.set_defaults(_handler=handler, _extra=extra, _command=name)
+    return parser
+
+
+def _load_handler(handler: str, extra: str | None, command: str) -> Callable[..., int | None]:
+    module_name, func_name = handler.split(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        missing = (exc.name or "").split(".")[0]
+        if extra is not None and missing in EXTRA_MODULES.get(extra, set()) | {"open3d"}:
+            raise MissingExtraError(
+                f"`vgiga {command}` needs the [{extra}] extra (missing module {missing!r}). "
+                f"Install it with: pip install 'vgiga[{extra}]'"
+            ) from exc
+        raise
+    return getattr(module, func_name)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="vgiga",
+        description="Variational GIGA: grasp inference service, simulator, training, benchmark.",
+    )
+    sub = parser.add_subparsers(title="subcommands", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name == name:
+                continue  # component not written yet
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not hasattr(args, "_handler"):
+        parser.print_help()
+        return 2
+    try:
+        func = _load_handler(args._handler, args._extra, args._command)
+    except MissingExtraError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 3
+    try:
+        code = func(args)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    return int(code or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
