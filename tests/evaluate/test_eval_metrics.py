@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+
 from vgiga_sim import metrics
 from vgiga_sim.metrics import RoundTally
 
