@@ -1,0 +1,308 @@
+"""The benchmark report: a Table I-style Markdown table, per-seed results, plots and
+Fig. 5-style pictures of returned grasps drawn into off-screen renders of the scene.
+
+Reads only what `evaluate` and `diversity` wrote under their output folder (JSON and
+npz files), so a report can be rebuilt at any time with `vgiga evaluate --report-only`.
+
+Frames and units: grasp poses in the world frame of `vgiga_proto.grid` (metres,
+quaternions (x, y, z, w), grasp frame +z approach, fingers along y); a camera is given by
+its 3x3 pinhole intrinsic K (pixels) and its extrinsic T_cam_world (4x4, camera +z
+forward, +x right, +y down, facts §2.1).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # off-screen: the harness runs on headless machines and in workers
+import matplotlib.pyplot as plt
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from vgiga_proto import grid
+
+SCENE_TITLES = {"pile": "Pile", "packed": "Packed"}
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _save_figure(fig: plt.Figure, path: Path) -> None:
+    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
+    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def _pm(stat: Mapping[str, object]) -> str:
+    return f"{stat['mean']:.2f} ± {stat['std']:.2f}"
+
+
+# --------------------------------------------------------------------------- tables
+
+
+def table_one(results: Mapping[str, Mapping[str, Mapping[str, object]]]) -> str:
+    """Markdown table laid out like the paper's Table I.
+
+    `results` maps a scene kind ("pile", "packed") to {model label: summary} where a
+    summary holds {"gsr": {"mean", "std"}, "dr": {...}}. One row per model, two columns
+    (GSR, DR: mean ± population std over seeds, percent) per scene kind; a model missing
+    from a scene shows "–"."""
+    scenes = [s for s in ("pile", "packed") if s in results] + sorted(
+        s for s in results if s not in ("pile", "packed"))
+    models: list[str] = []
+    for s in scenes:
+        models += [m for m in results[s] if m not in models]
+    head = "| Method | " + " | ".join(
+        f"{SCENE_TITLES.get(s, s)} GSR (%) | {SCENE_TITLES.get(s, s)} DR (%)" for s in scenes
+    ) + " |"
+    rule = "|---|" + "---|---|" * len(scenes)
+    rows = []
+    for m in models:
+        cells = []
+        for s in scenes:
+            summary = results[s].get(m)
+            cells += ([_pm(summary["gsr"]), _pm(summary["dr"])] if summary else ["–", "–"])
+        rows.append(f"| {m} | " + " | ".join(cells) + " |")
+    return "\n".join([head, rule, *rows]) + "\n"
+
+
+def per_seed_table(summary: Mapping[str, Mapping[str, object]]) -> str:
+    """Markdown table: one row per (model, seed) with GSR, DR, and the round counts."""
+    lines = ["| Model | Seed | GSR (%) | DR (%) | Rounds | Attempts | Successes | Objects |",
+             "|---|---|---|---|---|---|---|---|"]
+    for model, s in summary.items():
+        for i, seed in enumerate(s["seeds"]):
+            ps = s["per_seed"][str(seed)]
+            lines.append(
+                f"| {model} | {seed} | {s['gsr']['val'][i]:.2f} | {s['dr']['val'][i]:.2f} | "
+                f"{ps['rounds']} | {ps['attempts']} | {ps['successes']} | {ps['objects']} |")
+    return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------- grasp glyphs
+
+
+def gripper_segments(position: Sequence[float], quat: Sequence[float], width: float
+                     ) -> np.ndarray:
+    """Line segments (4, 2, 3) of a parallel-jaw glyph in world metres: the two fingers
+    (y = ±width/2, z from 0 to the finger depth), the palm joining them at z = 0, and a
+    stem behind the palm along -z (where the hand comes from)."""
+    h = width / 2.0
+    d = grid.FINGER_DEPTH
+    local = np.array([
+        [[0.0, -h, 0.0], [0.0, -h, d]],
+        [[0.0, h, 0.0], [0.0, h, d]],
+        [[0.0, -h, 0.0], [0.0, h, 0.0]],
+        [[0.0, 0.0, -0.04], [0.0, 0.0, 0.0]],
+    ])
+    r = Rotation.from_quat(np.asarray(quat, dtype=np.float64))
+    return r.apply(local.reshape(-1, 3)).reshape(4, 2, 3) + np.asarray(position)
+
+
+def project(points: np.ndarray, K: np.ndarray, T_cam_world: np.ndarray) -> np.ndarray:
+    """Pixel coordinates (..., 2) (u right, v down) of world points (..., 3); points behind
+    the camera come back as NaN."""
+    p = np.asarray(points, dtype=np.float64)
+    cam = p @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
+    z = cam[..., 2:3]
+    uv = (cam[..., :2] / np.where(z > 1e-6, z, np.nan)) @ K[:2, :2].T + K[:2, 2]
+    return uv
+
+
+def draw_grasps(ax: plt.Axes, rgb: np.ndarray, K: np.ndarray, T_cam_world: np.ndarray,
+                positions: np.ndarray, quats: np.ndarray, widths: np.ndarray,
+                qualities: np.ndarray, chosen: int | None = None) -> None:
+    """Draw `rgb` and the grasps over it, coloured by predicted quality (viridis, 0..1); the
+    executed grasp (`chosen`) is drawn thicker in red."""
+    ax.imshow(rgb)
+    cmap = plt.get_cmap("viridis")
+    order = np.argsort(qualities)  # best drawn last, on top
+    for i in order:
+        segs = project(gripper_segments(positions[i], quats[i], widths[i]), K, T_cam_world)
+        is_chosen = chosen is not None and i == chosen
+        color = "red" if is_chosen else cmap(float(qualities[i]))
+        for s in segs:
+            ax.plot(s[:, 0], s[:, 1], color=color, linewidth=2.2 if is_chosen else 0.9)
+    ax.set_xlim(0, rgb.shape[1])
+    ax.set_ylim(rgb.shape[0], 0)
+    ax.set_axis_off()
+
+
+def figure_grid(snapshots: Mapping[str, Sequence[Path]], path: Path) -> Path | None:
+    """Fig. 5-style picture: one column per model, one row per captured step, each the
+    off-screen render with every returned grasp drawn in. `snapshots` maps a model label
+    to its npz files (written by `evaluate`), in step order."""
+    models = [m for m, files in snapshots.items() if files]
+    if not models:
+        return None
+    rows = max(len(snapshots[m]) for m in models)
+    fig, axes = plt.subplots(rows, len(models), figsize=(4.2 * len(models), 3.3 * rows),
+                             squeeze=False)
+    for c, model in enumerate(models):
+        for r in range(rows):
+            ax = axes[r, c]
+            ax.set_axis_off()
+            if r >= len(snapshots[model]):
+                continue
+            with np.load(snapshots[model][r]) as z:
+                chosen = int(z["chosen"]) if int(z["chosen"]) >= 0 else None
+                draw_grasps(ax, z["rgb"], z["K"], z["extrinsic"], z["positions"], z["quats"],
+                            z["widths"], z["qualities"], chosen)
+                title = f"{model}: seed {int(z['seed'])} round {int(z['round'])} " \
+                        f"step {int(z['step'])}\n{len(z['qualities'])} grasps, " \
+                        f"executed: {z['outcome']!s}"
+            ax.set_title(title, fontsize=8)
+    fig.suptitle("Returned grasps (colour = predicted quality, red = executed)", fontsize=10)
+    _save_figure(fig, path)
+    return path
+
+
+# --------------------------------------------------------------------------- plots
+
+
+def plot_per_seed(summary: Mapping[str, Mapping[str, object]], path: Path) -> Path:
+    """Bar chart of GSR and DR per seed and model."""
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    models = list(summary)
+    width = 0.8 / max(1, len(models))
+    for ax, key, name in ((axes[0], "gsr", "GSR (%)"), (axes[1], "dr", "DR (%)")):
+        for i, m in enumerate(models):
+            seeds = summary[m]["seeds"]
+            x = np.arange(len(seeds)) + i * width
+            ax.bar(x, summary[m][key]["val"], width=width, label=m)
+            ax.set_xticks(np.arange(len(seeds)) + width * (len(models) - 1) / 2,
+                          [str(s) for s in seeds])
+        ax.set_xlabel("seed")
+        ax.set_ylabel(name)
+        ax.set_ylim(0, 100)
+    axes[0].legend(fontsize=8)
+    _save_figure(fig, path)
+    return path
+
+
+def plot_success_coverage(curves: Mapping[str, Mapping[str, Sequence[float]]], path: Path
+                          ) -> Path:
+    """Success rate of the top-k returned grasps against the ground-truth coverage they
+    reach, k = 1..K, one line per model (mean over the diversity scenes)."""
+    fig, ax = plt.subplots(figsize=(4.8, 3.8))
+    for model, c in curves.items():
+        ax.plot(c["coverage"], c["success"], marker=".", label=model)
+    ax.set_xlabel("coverage of ground-truth successful grasps")
+    ax.set_ylabel("success rate of the top-k grasps")
+    ax.set_xlim(left=0)
+    ax.set_ylim(0, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    _save_figure(fig, path)
+    return path
+
+
+def plot_tradeoff(sweep: Mapping[str, Sequence[Mapping[str, float]]], path: Path) -> Path:
+    """Diversity (distinct grasps after pose NMS and coverage) against quality (simulated
+    success rate of the top-k grasps) over the temperature sweep, one line per model,
+    each point labelled with its temperature."""
+    fig, axes = plt.subplots(1, 2, figsize=(9.5, 3.8))
+    for model, points in sweep.items():
+        t = [p["temperature"] for p in points]
+        prec = [p["precision"] for p in points]
+        for ax, key in ((axes[0], "distinct"), (axes[1], "coverage")):
+            x = [p[key] for p in points]
+            ax.plot(x, prec, marker="o", label=model)
+            for xi, yi, ti in zip(x, prec, t, strict=True):
+                ax.annotate(f"T={ti:g}", (xi, yi), fontsize=7, xytext=(3, 3),
+                            textcoords="offset points")
+    axes[0].set_xlabel("distinct grasps after NMS (3 cm, 30°)")
+    axes[1].set_xlabel("coverage of ground-truth successful grasps")
+    for ax in axes:
+        ax.set_ylabel("precision (success rate of top-k)")
+        ax.set_ylim(0, 1.02)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle("Diversity / quality trade-off over sampling temperature", fontsize=10)
+    _save_figure(fig, path)
+    return path
+
+
+# --------------------------------------------------------------------------- report.md
+
+
+def _diversity_table(div: Mapping[str, object]) -> str:
+    lines = ["| Model | Coverage | Precision@k | Distinct (NMS) | Spread at a centre (°) | "
+             "Grasps returned |", "|---|---|---|---|---|---|"]
+    for model, m in div["models"].items():
+        lines.append(
+            f"| {model} | {m['coverage']:.3f} | {m['precision']:.3f} | "
+            f"{m['distinct']:.1f} | {m['spread_deg']:.1f} | {m['returned']:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+def write_report(out: Path) -> Path:
+    """(Re)build `out/report.md` and its PNGs from what is under `out`: summary.json
+    (evaluation), diversity.json (diversity run) and figures/ (snapshots)."""
+    out = Path(out)
+    parts = ["# Clutter-removal benchmark\n"]
+    summary_path = out / "summary.json"
+    if summary_path.exists():
+        doc = json.loads(summary_path.read_text())
+        cfg, summary = doc["config"], doc["models"]
+        parts.append(
+            f"Scene `{cfg['scene']}`, object set `{doc['object_set']}`, noise `{cfg['noise']}`, "
+            f"{cfg['rounds']} rounds × seeds {cfg['seeds']}, {cfg['num_objects']} objects per "
+            f"round, single side view, stop after {cfg['max_consecutive_failures']} "
+            f"consecutive failures. Server `{cfg['server']}` ({cfg['transport']}). "
+            f"GSR and DR in percent, mean ± population std over seeds.\n")
+        incomplete = {m: s["missing_rounds"] for m, s in summary.items() if s["missing_rounds"]}
+        if incomplete:
+            parts.append(f"**Incomplete run**: missing rounds {incomplete}; rerun the same "
+                         "command to finish it.\n")
+        parts.append("## Table I\n\n" + table_one({cfg["scene"]: summary}))
+        parts.append("## Per seed\n\n" + per_seed_table(summary))
+        parts.append(f"![per seed]({plot_per_seed(summary, out / 'per_seed.png').name})\n")
+        lines = ["| Model | Versions answering | Mean detect latency (ms) | Round ends |",
+                 "|---|---|---|---|"]
+        for m, s in summary.items():
+            lines.append(f"| {m} | {', '.join(map(str, s['versions']))} | "
+                         f"{s['latency_ms_mean']:.1f} | {s['end_reasons']} |")
+        parts.append("## Runs\n\n" + "\n".join(lines) + "\n")
+    snapshots = {p.name: sorted(p.glob("*.npz")) for p in sorted((out / "figures").glob("*"))
+                 if p.is_dir()}
+    fig = figure_grid(snapshots, out / "grasps.png") if snapshots else None
+    if fig is not None:
+        parts.append(f"## Returned grasps (Fig. 5 style)\n\n![grasps]({fig.name})\n")
+    div_path = out / "diversity.json"
+    if div_path.exists():
+        div = json.loads(div_path.read_text())
+        parts.append(
+            f"## Diversity\n\n{len(div['scenes'])} test scenes, "
+            f"{div['gt_total']} ground-truth successful grasps from dense sampling in the "
+            f"simulator; coverage at {div['config']['cover_dist']*100:g} cm / "
+            f"{div['config']['cover_angle_deg']:g}°, precision = simulated success rate of "
+            f"the top {div['config']['top_k']} grasps, NMS at "
+            f"{div['config']['nms_dist']*100:g} cm / {div['config']['nms_angle_deg']:g}° "
+            f"(a 180° flip about the approach axis is the same grasp).\n\n"
+            + _diversity_table(div))
+        curve = plot_success_coverage({m: v["curve"] for m, v in div["models"].items()},
+                                      out / "success_coverage.png")
+        parts.append(f"![success-coverage]({curve.name})\n")
+        if div.get("sweep"):
+            trade = plot_tradeoff(div["sweep"], out / "tradeoff.png")
+            parts.append(f"![trade-off]({trade.name})\n")
+    path = out / "report.md"
+    _atomic_write_text(path, "\n".join(parts))
+    return path
+
+
+def write_table(out: Path, scene: str, summary: Mapping[str, Mapping[str, object]]) -> Path:
+    """Write `out/table.md` (Table I layout) for one evaluation run."""
+    path = Path(out) / "table.md"
+    _atomic_write_text(path, table_one({scene: summary}))
+    return path
