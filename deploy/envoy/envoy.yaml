@@ -1,0 +1,121 @@
+# Envoy in front of the vgiga server replicas (docker-compose `proxy` service).
+#
+# Why a proxy: compose DNS and a Kubernetes Service balance per *connection*; a gRPC
+# client keeps one HTTP/2 connection, so without this every request of a client would
+# land on the one replica it first connected to. Envoy terminates the client's
+# connection and picks an upstream replica per *request* (round robin) over its own
+# HTTP/2 connections to every replica.
+#
+# Replicas: `server` resolves, through the compose DNS, to one address per replica
+# (`docker compose up --scale server=N`); STRICT_DNS re-resolves it every few seconds, so
+# replicas added or removed by --scale join or leave the rotation. Active health checks
+# route only to replicas whose model is loaded (REST /readyz, the gRPC health service).
+#
+# Detection is idempotent (same request, same seed, same answer), so requests that did
+# not reach a replica or were refused by a draining one are retried on another.
+admin:
+  address:
+    socket_address: {address: 0.0.0.0, port_value: 9901}
+
+static_resources:
+  listeners:
+    - name: rest
+      address:
+        socket_address: {address: 0.0.0.0, port_value: 8000}
+      filter_chains:
+        - filters:
+            - name: envoy.filters.network.http_connection_manager
+              typed_config:
+                "@type": type.googleapis.com/envoy.extensions.filters.network.http_connection_manager.v3.HttpConnectionManager
+                stat_prefix: rest
+                codec_type: AUTO
+                route_config:
+                  name: rest
+                  virtual_hosts:
+                    - name: vgiga_rest
+                      domains: ["*"]
+                      routes:
+                        - match: {prefix: "/"}
+                          route:
+                            cluster: vgiga_rest
+                            timeout: 120s
+                            retry_policy:
+                              retry_on: connect-failure,refused-stream,reset,retriable-status-codes
+                              retriable_status_codes: [503]
+                              num_retries: 2
+                http_filters:
+                  - name: envoy.filters.http.router
+                    typed_config:
+                      "@type": type.googleapis.com/envoy.extensions.filters.http.router.v3.Router
+    - name: grpc
+      address:
+        socket_address: {address: 0.0.0.0, port_value: 50051}
+      filter_chains:
+        - filters:
+            - name: envoy.filters.network.http_connection_manager
+              typed_config:
+                "@type": type.googleapis.com/envoy.extensions.filters.network.http_connection_manager.v3.HttpConnectionManager
+                stat_prefix: grpc
+                codec_type: HTTP2
+                route_config:
+                  name: grpc
+                  virtual_hosts:
+                    - name: vgiga_grpc
+                      domains: ["*"]
+                      routes:
+                        - match: {prefix: "/"}
+                          route:
+                            cluster: vgiga_grpc
+                            timeout: 120s
+                            retry_policy:
+                              retry_on: connect-failure,refused-stream,reset,unavailable
+                              num_retries: 2
+                http_filters:
+                  - name: envoy.filters.http.router
+                    typed_config:
+                      "@type": type.googleapis.com/envoy.extensions.filters.http.router.v3.Router
+
+  clusters:
+    - name: vgiga_rest
+      type: STRICT_DNS
+      dns_lookup_family: V4_ONLY
+      dns_refresh_rate: 5s
+      lb_policy: ROUND_ROBIN
+      connect_timeout: 2s
+      load_assignment:
+        cluster_name: vgiga_rest
+        endpoints:
+          - lb_endpoints:
+              - endpoint:
+                  address:
+                    socket_address: {address: server, port_value: 8000}
+      health_checks:
+        - timeout: 2s
+          interval: 3s
+          unhealthy_threshold: 2
+          healthy_threshold: 1
+          http_health_check: {path: /readyz}
+    - name: vgiga_grpc
+      type: STRICT_DNS
+      dns_lookup_family: V4_ONLY
+      dns_refresh_rate: 5s
+      lb_policy: ROUND_ROBIN
+      connect_timeout: 2s
+      typed_extension_protocol_options:
+        envoy.extensions.upstreams.http.v3.HttpProtocolOptions:
+          "@type": type.googleapis.com/envoy.extensions.upstreams.http.v3.HttpProtocolOptions
+          explicit_http_config:
+            http2_protocol_options: {}
+      load_assignment:
+        cluster_name: vgiga_grpc
+        endpoints:
+          - lb_endpoints:
+              - endpoint:
+                  address:
+                    socket_address: {address: server, port_value: 50051}
+      health_checks:
+        - timeout: 2s
+          interval: 3s
+          unhealthy_threshold: 2
+          healthy_threshold: 1
+          grpc_health_check: {}
