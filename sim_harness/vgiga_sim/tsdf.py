@@ -1,0 +1,100 @@
+"""TSDF fusion with Open3D (facts §2.2-§2.4): the 40^3 network input in the wire
+encoding, and the zero-crossing point cloud (with normals) of a 120^3 volume.
+
+This is the only module that imports Open3D. The volume covers the workspace cube
+[0, 0.3]^3 with its corner at the world origin; voxel (i, j, k) is centred at
+(i + 0.5, j + 0.5, k + 0.5) * voxel_size, the `vgiga_proto.grid` convention, which is
+Open3D's own, so no shift is applied.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+
+from vgiga_proto import grid
+from vgiga_sim.camera import FAR, CameraIntrinsic
+from vgiga_sim.transform import Transform
+
+TRUNCATION_VOXELS = 4
+CLOUD_RESOLUTION = 120
+
+
+class TSDFVolume:
+    """A uniform TSDF over the workspace cube, `resolution`^3 voxels, truncation 4 voxels."""
+
+    def __init__(self, size: float = grid.SIZE, resolution: int = grid.RESOLUTION) -> None:
+        self.size = float(size)
+        self.resolution = int(resolution)
+        self.voxel_size = self.size / self.resolution
+        self.sdf_trunc = TRUNCATION_VOXELS * self.voxel_size
+        self._volume = o3d.pipelines.integration.UniformTSDFVolume(
+            length=self.size, resolution=self.resolution, sdf_trunc=self.sdf_trunc,
+            color_type=o3d.pipelines.integration.TSDFVolumeColorType.NoColor)
+
+    def integrate(self, depth: np.ndarray, intr: CameraIntrinsic, extrinsic: Transform
+                  ) -> None:
+        """Fuse one depth image (H, W) float32 metres seen from T_cam_world `extrinsic`.
+        Depths >= 2.0 m (background) are ignored."""
+        depth = np.ascontiguousarray(depth, dtype=np.float32)
+        if depth.shape != (intr.height, intr.width):
+            raise ValueError(f"depth image has shape {depth.shape}, the camera is "
+                             f"{intr.height}x{intr.width}")
+        rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
+            o3d.geometry.Image(np.zeros_like(depth)), o3d.geometry.Image(depth),
+            depth_scale=1.0, depth_trunc=FAR, convert_rgb_to_intensity=False)
+        o3d_intr = o3d.camera.PinholeCameraIntrinsic(
+            intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
+        self._volume.integrate(rgbd, o3d_intr, extrinsic.as_matrix())
+
+    def tsdf_and_weight(self) -> tuple[np.ndarray, np.ndarray]:
+        """Raw truncated distances in [-1, 1] (units of the truncation, + = free space)
+        and integration weights, both (R, R, R) indexed [x, y, z]."""
+        values = np.asarray(self._volume.extract_volume_tsdf())
+        shape = (self.resolution,) * 3
+        return values[:, 0].reshape(shape), values[:, 1].reshape(shape)
+
+    def get_grid(self) -> np.ndarray:
+        """The volume in the wire encoding of `vgiga_proto.grid.encode_tsdf`:
+        float32 (R, R, R), 0 = unobserved / far free space / deep interior, 0.5 = surface."""
+        tsdf, weight = self.tsdf_and_weight()
+        return grid.encode_tsdf(tsdf, weight)
+
+    def get_cloud(self, crop: bool = True) -> PointCloud:
+        """Zero-crossing points of the TSDF with outward normals (toward free space),
+        cropped to the valid volume `grid.VALID_LOWER`..`grid.VALID_UPPER` by default
+        (this removes the table)."""
+        pc = self._volume.extract_point_cloud()
+        points = np.asarray(pc.points)
+        normals = np.asarray(pc.normals) if pc.has_normals() else np.zeros_like(points)
+        if crop:
+            keep = np.all((points >= grid.VALID_LOWER) & (points <= grid.VALID_UPPER), axis=1)
+            points, normals = points[keep], normals[keep]
+        return PointCloud(points.copy(), normals.copy())
+
+
+@dataclass(frozen=True)
+class PointCloud:
+    """Points (N, 3) in world metres and unit normals (N, 3) pointing out of objects."""
+
+    points: np.ndarray
+    normals: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+
+def fuse(depths: Sequence[np.ndarray], extrinsics: Sequence[Transform],
+         intr: CameraIntrinsic | None = None, resolution: int = grid.RESOLUTION
+         ) -> TSDFVolume:
+    """Integrate the depth images (one per extrinsic) into a new volume."""
+    if len(depths) != len(extrinsics):
+        raise ValueError(f"{len(depths)} depth images but {len(extrinsics)} extrinsics")
+    intr = intr or CameraIntrinsic()
+    volume = TSDFVolume(resolution=resolution)
+    for depth, extrinsic in zip(depths, extrinsics, strict=True):
+        volume.integrate(depth, intr, extrinsic)
+    return volume
