@@ -16,7 +16,8 @@ import numpy as np
 import open3d as o3d
 
 from vgiga_proto import grid
-from vgiga_sim.camera import FAR, CameraIntrinsic
+from vgiga_sim.camera import FAR, CameraIntrinsic, render
+from vgiga_sim.noise import apply_noise
 from vgiga_sim.transform import Transform
 
 TRUNCATION_VOXELS = 4
@@ -98,3 +99,22 @@ def fuse(depths: Sequence[np.ndarray], extrinsics: Sequence[Transform],
     for depth, extrinsic in zip(depths, extrinsics, strict=True):
         volume.integrate(depth, intr, extrinsic)
     return volume
+
+
+def observe(client: object, extrinsics: Sequence[Transform], *,
+            resolutions: Sequence[int] = (grid.RESOLUTION,), noise: str | None = None,
+            rng: np.random.Generator | None = None, intr: CameraIntrinsic | None = None
+            ) -> tuple[list[TSDFVolume], list[np.ndarray]]:
+    """Render a depth image from each extrinsic (T_cam_world) of the world behind
+    `client`, add `noise` (see `vgiga_sim.noise`, drawn from `rng`), and fuse the same
+    images into one volume per entry of `resolutions` (e.g. (40, 120)).
+    Returns (volumes, depth images)."""
+    intr = intr or CameraIntrinsic()
+    if noise not in (None, "", "none") and rng is None:
+        raise ValueError("depth noise needs an rng (numpy Generator) to draw from")
+    depths = []
+    for extrinsic in extrinsics:
+        depth, _ = render(client, intr, extrinsic)
+        depths.append(apply_noise(depth, noise, rng) if rng is not None else depth)
+    volumes = [fuse(depths, extrinsics, intr, r) for r in resolutions]
+    return volumes, depths
