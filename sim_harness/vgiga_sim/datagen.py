@@ -1,0 +1,372 @@
+"""Self-supervised grasp labels for one scene (facts §2.6, §3.1-§3.3, §3.6, §3.8), with
+every yaw of every grasp point kept (multi-label) beside VGN/GIGA's single label.
+
+What a scene record holds and why is `docs/dataset_format.md`; this module makes one
+record from (config, scene index) alone, so any worker on any machine makes the same
+bytes. The parallel runner is `vgiga_sim.datagen_runner`.
+
+Reusable pieces (the benchmark's dense ground truth uses them):
+- `prepare_scene(world, spec)` rebuilds a scene from its spec and snapshots it;
+- `sample_grasp_points(cloud, rng, n)` draws grasp points (position + base rotation) from a
+  point cloud with outward normals, as VGN/GIGA do;
+- `label_grasp_point(scene, position, base_rotation)` tries every yaw at one grasp point
+  from the snapshot and returns each yaw's outcome and width;
+- `single_label(outcomes, widths)` reduces a yaw sweep to VGN/GIGA's one label.
+
+Frames and units: world frame of `vgiga_proto.grid` (metres, radians, quaternions x, y,
+z, w). Grasp frame: +z approach, fingers closing along y; a grasp point's base rotation
+has z = -normal, and yaw k is `base * Rz(k * pi / K)`.
+"""
+
+from __future__ import annotations
+
+import io
+import resource
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from vgiga_proto import grid
+from vgiga_sim import camera, noise, occupancy, tsdf
+from vgiga_sim.gripper import MAX_OPENING, Gripper, Outcome
+from vgiga_sim.scenes import SceneSpec, build_scene, generate_scene, get_scene_kind, object_meshes
+from vgiga_sim.transform import Transform
+from vgiga_sim.world import World
+
+FORMAT_VERSION = 1
+YAW_COUNT = 6
+# Distinct yaws for a two-finger hand that is symmetric under a half turn: [0, pi).
+YAWS = np.arange(YAW_COUNT) * np.pi / YAW_COUNT
+GRASPS_PER_SCENE = 120
+OCC_POINTS = 20_000
+SAMPLING_VIEWS = 6
+OBJECT_COUNT_LAMBDA = 4  # object count = Poisson(4) + 1 (facts §3.1)
+NORMAL_Z_MIN = -0.1  # grasp points on surfaces facing down are skipped (facts §3.2)
+# Palm offset along the normal: 5 mm inside to 5.5 cm outside the surface (facts §3.2).
+DEPTH_RANGE = (-0.1 * grid.FINGER_DEPTH, 1.1 * grid.FINGER_DEPTH)
+# A scene whose cropped cloud is empty (everything fell off) is redrawn from the next
+# attempt's seed; after this many the scene index is reported as impossible.
+MAX_SCENE_ATTEMPTS = 20
+NOISE_KINDS = ("none", *noise.NOISE_MODELS)
+
+
+class SceneGenerationError(RuntimeError):
+    """A scene index cannot produce a record (e.g. every attempt left an empty scene)."""
+
+
+@dataclass(frozen=True)
+class GenerateConfig:
+    """What defines a dataset; every scene record is a function of this and its index.
+
+    scene_kind: registered kind (`pile`, `packed`); object_set: registered set name or
+    folder path (None: the kind's train set); noise: depth noise of the stored side-view
+    TSDF (`dex`, `trans`, `norm` or `none`).
+    """
+
+    scene_kind: str = "pile"
+    object_set: str | None = None
+    master_seed: int = 0
+    num_scenes: int = 1
+    grasps_per_scene: int = GRASPS_PER_SCENE
+    noise: str = "dex"
+    occ_points: int = OCC_POINTS
+    sampling_views: int = SAMPLING_VIEWS
+
+    def resolved(self) -> GenerateConfig:
+        """A copy with the object set filled in and every field checked."""
+        kind = get_scene_kind(self.scene_kind)  # KeyError lists the known kinds
+        if self.noise not in NOISE_KINDS:
+            raise ValueError(f"unknown noise {self.noise!r}; known: {', '.join(NOISE_KINDS)}")
+        for name in ("num_scenes", "grasps_per_scene", "occ_points", "sampling_views"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.master_seed < 0:
+            raise ValueError(f"master seed must be >= 0, got {self.master_seed}")
+        object_set = self.object_set or kind.default_train_set
+        return GenerateConfig(self.scene_kind, object_set, self.master_seed, self.num_scenes,
+                              self.grasps_per_scene, self.noise, self.occ_points,
+                              self.sampling_views)
+
+
+def scene_id(master_seed: int, index: int) -> str:
+    """File stem of scene `index`; independent of how many workers made it."""
+    return f"{master_seed:06d}-{index:07d}"
+
+
+@dataclass(frozen=True)
+class SceneSeeds:
+    """Independent RNG streams of one scene attempt, all from SeedSequence([master, index,
+    attempt]): changing the grasp count does not change the TSDF noise, and so on."""
+
+    world_seed: int  # seeds World.rng, which the scene recipe draws from
+    count: np.random.Generator  # object count
+    views: np.random.Generator  # grasp-sampling camera poses
+    noise: np.random.Generator  # depth noise of the stored side view (facts §3.6)
+    grasps: np.random.Generator  # grasp point sampling
+    occupancy: np.random.Generator  # occupancy sample points
+
+    @classmethod
+    def derive(cls, master_seed: int, index: int, attempt: int) -> SceneSeeds:
+        ss = np.random.SeedSequence([master_seed, index, attempt])
+        world_seed = int(ss.generate_state(1, np.uint32)[0])
+        streams = [np.random.default_rng(s) for s in ss.spawn(5)]
+        return cls(world_seed, *streams)
+
+
+# -- grasp points ---------------------------------------------------------------------
+def grasp_base_rotation(normal: np.ndarray) -> Rotation:
+    """Base grasp rotation at a surface point with outward unit `normal` (world): z axis =
+    -normal (approach into the surface), x from world x (world y when z is parallel to
+    it), y = z cross x; axes normalised explicitly (facts §3.2, §10.7)."""
+    z = -np.asarray(normal, dtype=np.float64)
+    z = z / np.linalg.norm(z)
+    ref = np.array([1.0, 0.0, 0.0])
+    if abs(abs(z @ ref) - 1.0) < 1e-4:
+        ref = np.array([0.0, 1.0, 0.0])
+    y = np.cross(z, ref)
+    y /= np.linalg.norm(y)
+    x = np.cross(y, z)
+    return Rotation.from_matrix(np.column_stack([x, y, z]))
+
+
+def sample_grasp_points(cloud: tsdf.PointCloud, rng: np.random.Generator, n: int
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Draw `n` grasp points from a cloud with outward normals (facts §3.2).
+
+    Each: a uniformly chosen point whose normal has z > -0.1, moved by a depth
+    ~ U(-0.005, 0.055) m along its normal. Returns (positions (n, 3) m, base quaternions
+    (n, 4) x, y, z, w). Raises ValueError if no point qualifies.
+    """
+    normals = np.asarray(cloud.normals, dtype=np.float64)
+    norm = np.linalg.norm(normals, axis=1)
+    ok = np.flatnonzero((normals[:, 2] > NORMAL_Z_MIN * norm) & (norm > 0))
+    if len(ok) == 0:
+        raise ValueError("no cloud point has a usable normal (z > -0.1); cannot sample grasps")
+    positions = np.empty((n, 3))
+    quats = np.empty((n, 4))
+    for g in range(n):
+        i = ok[rng.integers(len(ok))]
+        unit = normals[i] / norm[i]
+        depth = rng.uniform(*DEPTH_RANGE)
+        positions[g] = np.asarray(cloud.points[i], dtype=np.float64) + depth * unit
+        quats[g] = grasp_base_rotation(unit).as_quat()
+    return positions, quats
+
+
+# -- yaw sweep ------------------------------------------------------------------------
+@dataclass
+class TrialTimes:
+    """Wall time (s) of grasp trials, split by how they ended."""
+
+    early: list[float] = field(default_factory=list)  # failed on contact before closing
+    full: list[float] = field(default_factory=list)  # closed and lifted
+
+    def add(self, outcome: Outcome, seconds: float) -> None:
+        early = outcome in (Outcome.COLLISION_PREGRASP, Outcome.COLLISION_APPROACH)
+        (self.early if early else self.full).append(seconds)
+
+
+@dataclass
+class PreparedScene:
+    """A scene built in `world` with its hand, snapshotted so that every trial starts from
+    the same state. Make with `prepare_scene`; free with `release()`."""
+
+    world: World
+    gripper: Gripper
+    state_id: int
+    times: TrialTimes = field(default_factory=TrialTimes)
+
+    def release(self) -> None:
+        self.world.remove_state(self.state_id)
+
+
+def prepare_scene(world: World, spec: SceneSpec | None = None) -> PreparedScene:
+    """Snapshot the scene `world` holds, or first rebuild `spec` in it (no physics)."""
+    if spec is not None:
+        build_scene(world, spec)
+    gripper = Gripper(world)  # before saving: restoring needs the same bodies
+    return PreparedScene(world, gripper, world.save_state())
+
+
+@dataclass(frozen=True)
+class YawSweep:
+    """Outcomes (K,) int8 (`gripper.Outcome` values) and widths (K,) m of the yaws
+    `YAWS` at one grasp point; width is the measured opening, 0.08 where failed."""
+
+    outcomes: np.ndarray
+    widths: np.ndarray
+
+
+def label_grasp_point(scene: PreparedScene, position: np.ndarray,
+                      base_rotation: Rotation | np.ndarray, yaws: np.ndarray = YAWS
+                      ) -> YawSweep:
+    """Try every yaw at one grasp point, each from the scene's snapshot, as data
+    generation does (remove=False, allow_contact=False; facts §3.3).
+
+    position: TCP (m, world); base_rotation: Rotation or quaternion (x, y, z, w) at yaw 0.
+    """
+    base = (base_rotation if isinstance(base_rotation, Rotation)
+            else Rotation.from_quat(np.asarray(base_rotation, dtype=np.float64)))
+    position = np.asarray(position, dtype=np.float64)
+    outcomes = np.empty(len(yaws), dtype=np.int8)
+    widths = np.empty(len(yaws), dtype=np.float64)
+    for k, yaw in enumerate(yaws):
+        scene.world.restore_state(scene.state_id)
+        t0 = time.perf_counter()
+        result = scene.gripper.execute(Transform(base * Rotation.from_rotvec([0, 0, yaw]),
+                                                 position))
+        scene.times.add(result.reason, time.perf_counter() - t0)
+        outcomes[k] = int(result.reason)
+        widths[k] = result.width
+    return YawSweep(outcomes, widths)
+
+
+def single_label(outcomes: np.ndarray, widths: np.ndarray) -> tuple[int, int, float]:
+    """VGN/GIGA's one label of a yaw sweep: (label, yaw index, width).
+
+    label = 1 if any yaw succeeded; the yaw is the middle (lower middle for even lengths)
+    of the longest run of successes, runs wrapping around the half-circle (yaw K-1 is
+    next to yaw 0, the same grasp turned by pi); ties go to the run that starts first.
+    When every yaw succeeds the run is taken to start at yaw 0. No success: (0, 0, 0.08).
+    """
+    ok = np.asarray(outcomes) == Outcome.SUCCESS
+    K = len(ok)
+    if not ok.any():
+        return 0, 0, MAX_OPENING
+    if ok.all():
+        k = (K - 1) // 2
+        return 1, k, float(widths[k])
+    best_start, best_len = 0, 0
+    for start in range(K):
+        if not ok[start] or ok[start - 1]:  # a run starts after a failure (wrapping)
+            continue
+        length = 0
+        while ok[(start + length) % K]:
+            length += 1
+        if length > best_len:
+            best_start, best_len = start, length
+    k = (best_start + (best_len - 1) // 2) % K
+    return 1, k, float(widths[k])
+
+
+# -- one scene ------------------------------------------------------------------------
+def _yaw_quats(base_quats: np.ndarray, k: np.ndarray) -> np.ndarray:
+    rot = Rotation.from_quat(base_quats) * Rotation.from_rotvec(
+        np.outer(YAWS[k], [0.0, 0.0, 1.0]))
+    return rot.as_quat()
+
+
+@dataclass
+class SceneResult:
+    """One finished scene: its spec, its record (np.savez_compressed bytes), label counts
+    for the manifest, and timings (s) / peak memory (bytes) for benchmarks."""
+
+    index: int
+    scene_id: str
+    spec_json: str
+    npz: bytes
+    counts: dict[str, int]
+    stats: dict[str, Any]
+
+
+class SceneMaker:
+    """Makes scene records in one long-lived World (reset per scene, never reconnected,
+    so memory stays flat). One per worker process."""
+
+    def __init__(self, config: GenerateConfig) -> None:
+        self.config = config.resolved()
+        self.world = World()
+        self.intrinsic = camera.CameraIntrinsic()
+
+    def close(self) -> None:
+        self.world.close()
+
+    def _render_fuse(self, views: list[Transform], resolution: int,
+                     rng: np.random.Generator | None) -> tsdf.TSDFVolume:
+        volume = tsdf.TSDFVolume(resolution=resolution)
+        for extrinsic in views:
+            depth, _ = camera.render(self.world.client, self.intrinsic, extrinsic)
+            if rng is not None:
+                depth = noise.apply_noise(depth, self.config.noise, rng)
+            volume.integrate(depth, self.intrinsic, extrinsic)
+        return volume
+
+    def make(self, index: int) -> SceneResult:
+        """Make the record of scene `index` (deterministic in config and index)."""
+        cfg = self.config
+        if not 0 <= index < cfg.num_scenes:
+            raise ValueError(f"scene index {index} outside 0..{cfg.num_scenes - 1}")
+        t_start = time.perf_counter()
+        for attempt in range(MAX_SCENE_ATTEMPTS):
+            seeds = SceneSeeds.derive(cfg.master_seed, index, attempt)
+            count = int(seeds.count.poisson(OBJECT_COUNT_LAMBDA)) + 1
+            spec = generate_scene(self.world, cfg.scene_kind, count, seeds.world_seed,
+                                  cfg.object_set)
+            if not spec.objects:
+                continue
+            t_built = time.perf_counter()
+            scene = prepare_scene(self.world)  # parks the hand out of every view
+            views = camera.datagen_views(seeds.views, cfg.sampling_views)
+            cloud = self._render_fuse(views, tsdf.CLOUD_RESOLUTION, None).get_cloud()
+            if len(cloud) and (cloud.normals[:, 2] > NORMAL_Z_MIN).any():
+                break
+            scene.release()
+        else:
+            raise SceneGenerationError(
+                f"scene {index}: {MAX_SCENE_ATTEMPTS} attempts all left an empty scene")
+        side = camera.eval_side_view()
+        side_tsdf = self._render_fuse([side], grid.RESOLUTION, seeds.noise).get_grid()
+        t_rendered = time.perf_counter()
+
+        occ_points, occ_labels = occupancy.sample_occupancy(
+            object_meshes(self.world), cfg.occ_points, seeds.occupancy)
+        t_occ = time.perf_counter()
+
+        G, K = cfg.grasps_per_scene, YAW_COUNT
+        positions, base_quats = sample_grasp_points(cloud, seeds.grasps, G)
+        outcomes = np.empty((G, K), dtype=np.int8)
+        widths = np.empty((G, K), dtype=np.float64)
+        for g in range(G):
+            sweep = label_grasp_point(scene, positions[g], base_quats[g])
+            outcomes[g], widths[g] = sweep.outcomes, sweep.widths
+        scene.release()
+        t_trials = time.perf_counter()
+
+        singles = [single_label(outcomes[g], widths[g]) for g in range(G)]
+        label = np.array([s[0] for s in singles], dtype=np.uint8)
+        k_best = np.array([s[1] for s in singles], dtype=np.int64)
+        record = {
+            "tsdf": side_tsdf.astype(np.float16),
+            "occ_points": occ_points,
+            "occ_labels": occ_labels,
+            "grasp_pos": positions.astype(np.float32),
+            "grasp_base_quat": base_quats.astype(np.float32),
+            "yaws": YAWS.astype(np.float32),
+            "yaw_outcome": outcomes,
+            "yaw_width": widths.astype(np.float16),
+            "label": label,
+            "quat": _yaw_quats(base_quats, k_best).astype(np.float32),
+            "width": np.array([s[2] for s in singles], dtype=np.float16),
+            "seed": np.array([cfg.master_seed, index, attempt], dtype=np.int64),
+            "side_extrinsic": np.asarray(side.to_list(), dtype=np.float32),
+            "sampling_extrinsics": np.asarray([v.to_list() for v in views], dtype=np.float32),
+        }
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **record)
+        counts = {
+            "grasp_points": G, "trials": G * K,
+            "positives": int(label.sum()), "negatives": int(G - label.sum()),
+            "positive_trials": int((outcomes == Outcome.SUCCESS).sum()),
+        }
+        stats = {
+            "build_s": t_built - t_start, "render_s": t_rendered - t_built,
+            "occupancy_s": t_occ - t_rendered, "trials_s": t_trials - t_occ,
+            "early_trial_s": scene.times.early, "full_trial_s": scene.times.full,
+            "objects": len(spec.objects), "attempts": attempt + 1,
+            "peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+        }
+        return SceneResult(index, scene_id(cfg.master_seed, index), spec.to_json(),
+                           buf.getvalue(), counts, stats)
