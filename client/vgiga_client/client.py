@@ -1,0 +1,354 @@
+"""`Client`: one interface to the vgiga service over REST (httpx) or gRPC (grpcio).
+
+    from vgiga_client import Client
+    with Client("http://localhost:8000") as c:          # or Client("grpc://localhost:50051")
+        c.wait_ready(timeout=60)
+        resp = c.detect(tsdf, max_grasps=5, seed=0)      # tsdf: (40, 40, 40) float32
+        best = resp.grasps[0]                            # .position, .orientation, .quality
+
+The TSDF is in the wire encoding of `vgiga_proto.grid` (values (t + 1) / 2 in [0, 1],
+0 = unobserved, [i, j, k] = [x, y, z]). Results and exceptions are the same types for
+both transports. Field ranges are checked by the server (one source of truth); a bad
+value raises `InvalidRequest` naming the field.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import time
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import grpc
+import httpx
+import numpy as np
+
+from vgiga_client import errors
+from vgiga_client.types import (
+    DetectResponse,
+    Grasp,
+    Mesh,
+    ModelInfo,
+    ModelList,
+    ModelRef,
+    ModelVersionInfo,
+    Quaternion,
+    ReloadResult,
+    Vec3,
+    VersionChange,
+)
+from vgiga_proto import oip_pb2, oip_pb2_grpc, vgiga_pb2, vgiga_pb2_grpc
+
+T = TypeVar("T")
+_DETECT_FIELDS = ("origin", "voxel_size", "model", "version", "num_samples", "max_grasps",
+                  "min_quality", "temperature", "seed", "include_mesh")
+
+
+def _as_grid(tsdf: Any) -> np.ndarray:
+    arr = np.asarray(tsdf)
+    if arr.dtype.kind != "f":
+        raise errors.InvalidRequest(f"tsdf.dtype: must be a float array, got {arr.dtype}",
+                                    code="invalid_argument", field="tsdf.dtype")
+    return np.ascontiguousarray(arr, dtype="<f4")
+
+
+def _grasp_from_json(g: dict) -> Grasp:
+    p, o = g["pose"]["position"], g["pose"]["orientation"]
+    return Grasp(Vec3(p["x"], p["y"], p["z"]), Quaternion(o["x"], o["y"], o["z"], o["w"]),
+                 g["width"], g["quality"], tuple(g["center"]), g["sample"])
+
+
+def _mesh(vertices: bytes, faces: bytes) -> Mesh:
+    return Mesh(np.frombuffer(vertices, dtype="<f4").reshape(-1, 3),
+                np.frombuffer(faces, dtype="<i4").reshape(-1, 3))
+
+
+def _response_from_json(d: dict) -> DetectResponse:
+    m = d["model"]
+    mesh = None
+    if d.get("mesh"):
+        mesh = _mesh(base64.b64decode(d["mesh"]["vertices"]), base64.b64decode(d["mesh"]["faces"]))
+    return DetectResponse([_grasp_from_json(g) for g in d["grasps"]],
+                          ModelRef(m["name"], int(m["version"]), m["digest"]),
+                          dict(d.get("timing_ms", {})), d.get("request_id", ""), mesh)
+
+
+def _response_from_proto(r: vgiga_pb2.DetectResponse) -> DetectResponse:
+    grasps = []
+    for g in r.grasps:
+        p, o = g.pose.position, g.pose.orientation
+        grasps.append(Grasp(Vec3(p.x, p.y, p.z), Quaternion(o.x, o.y, o.z, o.w),
+                            g.width if g.HasField("width") else None, g.quality,
+                            tuple(g.center), g.sample))
+    mesh = _mesh(r.mesh.vertices, r.mesh.faces) if r.HasField("mesh") else None
+    return DetectResponse(grasps, ModelRef(r.model.name, r.model.version, r.model.digest),
+                          dict(r.timing_ms), r.request_id, mesh)
+
+
+def _version_from_json(v: dict) -> ModelVersionInfo:
+    return ModelVersionInfo(int(v["version"]), v["digest"], v["predicts_width"],
+                            v["stochastic"], v.get("card", {}), v.get("config", {}))
+
+
+def _model_from_json(d: dict) -> ModelInfo:
+    return ModelInfo(d["name"], int(d["latest_version"]), d["is_default"],
+                     [_version_from_json(v) for v in d["versions"]])
+
+
+def _model_from_proto(m: vgiga_pb2.ModelInfo) -> ModelInfo:
+    return ModelInfo(m.name, m.latest_version, m.is_default, [
+        ModelVersionInfo(v.version, v.digest, v.predicts_width, v.stochastic,
+                         json.loads(v.card_json or "{}"), json.loads(v.config_json or "{}"))
+        for v in m.versions])
+
+
+class _Rest:
+    def __init__(self, url: str, encoding: str, timeout: float) -> None:
+        if encoding not in ("binary", "json"):
+            raise ValueError(f"encoding must be 'binary' or 'json', got {encoding!r}")
+        self.encoding = encoding
+        self.http = httpx.Client(base_url=url.rstrip("/"), timeout=timeout)
+
+    def close(self) -> None:
+        self.http.close()
+
+    def _call(self, method: str, path: str, timeout: float | None = None,
+              **kw: Any) -> httpx.Response:
+        try:
+            # The server enforces the deadline and answers 504; the socket waits a little
+            # longer so that answer, not a local timeout, is what the caller sees.
+            extra = {} if timeout is None else {"timeout": timeout + 1.0}
+            r = self.http.request(method, path, **extra, **kw)
+        except httpx.TimeoutException as exc:
+            raise errors.DeadlineExceeded(f"no answer in time from {self.http.base_url}: {exc}",
+                                          code="deadline_exceeded") from None
+        except httpx.TransportError as exc:
+            raise errors.ConnectionFailed(f"cannot reach {self.http.base_url}: {exc}",
+                                          code="unavailable") from None
+        if r.status_code >= 400:
+            raise self._error(r)
+        return r
+
+    @staticmethod
+    def _error(r: httpx.Response) -> errors.VgigaError:
+        code = errors.BY_HTTP_STATUS.get(r.status_code, "internal")
+        message, field, rid = f"HTTP {r.status_code}", None, r.headers.get("x-request-id")
+        try:
+            body = r.json()
+        except ValueError:
+            body = None
+        if isinstance(body, dict) and isinstance(body.get("error"), dict):
+            e = body["error"]
+            code, message, field = e.get("code", code), e.get("message", message), e.get("field")
+            rid = body.get("request_id") or rid
+        elif r.text:
+            message = f"HTTP {r.status_code}: {r.text[:200]}"
+        retry = r.headers.get("retry-after")
+        cls = errors.BY_CODE.get(code, errors.ServerError)
+        return cls(message, code=code, field=field, request_id=rid,
+                   retry_after=float(retry) if retry and retry.replace(".", "").isdigit()
+                   else None)
+
+    def detect(self, grid: np.ndarray, fields: dict, timeout: float | None,
+               request_id: str | None) -> DetectResponse:
+        headers = {}
+        if timeout is not None:
+            headers["X-Timeout-Ms"] = f"{timeout * 1000.0:.3f}"
+        if request_id:
+            headers["X-Request-Id"] = request_id
+        if self.encoding == "json":
+            body = dict(fields, tsdf={"shape": list(grid.shape), "dtype": "float32",
+                                      "data": base64.b64encode(grid.tobytes()).decode()})
+            r = self._call("POST", "/detect", timeout, json=body, headers=headers)
+        else:
+            buf = io.BytesIO()
+            np.save(buf, grid, allow_pickle=False)
+            params = {k: (",".join(repr(float(x)) for x in v) if k == "origin"
+                          else str(v).lower() if isinstance(v, bool) else str(v))
+                      for k, v in fields.items()}
+            headers["Content-Type"] = "application/x-npy"
+            r = self._call("POST", "/detect", timeout, content=buf.getvalue(), params=params,
+                           headers=headers)
+        return _response_from_json(r.json())
+
+    def models(self) -> ModelList:
+        d = self._call("GET", "/models").json()
+        return ModelList([_model_from_json(m) for m in d["models"]], d.get("default_model"))
+
+    def model(self, name: str) -> ModelInfo:
+        return _model_from_json(self._call("GET", f"/models/{name}").json())
+
+    def reload(self, name: str, token: str | None) -> ReloadResult:
+        headers = {"Authorization": f"Bearer {token}"} if token else {}
+        d = self._call("POST", f"/models/{name}/reload", headers=headers).json()
+        info = d.get("model")
+        return ReloadResult(_model_from_json(info) if info and info.get("versions") else None,
+                            [VersionChange(c["version"], c["status"], c.get("reason", ""))
+                             for c in d["changes"]])
+
+    def ready(self) -> bool:
+        try:
+            return self.http.get("/readyz").status_code == 200
+        except httpx.TransportError:
+            return False
+
+
+class _Grpc:
+    def __init__(self, target: str, timeout: float) -> None:
+        self.timeout = timeout
+        self.target = target
+        self.channel = grpc.insecure_channel(target, options=[
+            ("grpc.max_receive_message_length", 64 * 1024 * 1024),
+            ("grpc.max_send_message_length", 64 * 1024 * 1024)])
+        self.stub = vgiga_pb2_grpc.GraspDetectionStub(self.channel)
+        self.oip = oip_pb2_grpc.GRPCInferenceServiceStub(self.channel)
+
+    def close(self) -> None:
+        self.channel.close()
+
+    def _call(self, fn: Callable[..., T], request: Any, timeout: float | None = None,
+              metadata: list[tuple[str, str]] | None = None) -> T:
+        try:
+            return fn(request, timeout=self.timeout if timeout is None else timeout,
+                      metadata=metadata or None)
+        except grpc.RpcError as exc:
+            raise self._error(exc) from None
+
+    def _error(self, exc: grpc.RpcError) -> errors.VgigaError:
+        status = exc.code()
+        trailers = dict(exc.trailing_metadata() or ())
+        code = trailers.get("vgiga-error-code") or errors.BY_GRPC_STATUS.get(status.name,
+                                                                           "internal")
+        retry = trailers.get("retry-after")
+        message = exc.details() or status.name
+        if status == grpc.StatusCode.UNAVAILABLE and "vgiga-error-code" not in trailers:
+            return errors.ConnectionFailed(f"cannot reach {self.target}: {message}",
+                                           code="unavailable")
+        cls = errors.BY_CODE.get(code, errors.ServerError)
+        return cls(message, code=code, field=trailers.get("vgiga-error-field"),
+                   retry_after=float(retry) if retry else None)
+
+    def detect(self, grid: np.ndarray, fields: dict, timeout: float | None,
+               request_id: str | None) -> DetectResponse:
+        req = vgiga_pb2.DetectRequest(tsdf=vgiga_pb2.Tsdf(shape=list(grid.shape),
+                                                          dtype="float32", data=grid.tobytes()))
+        for k, v in fields.items():
+            if k == "origin":
+                x, y, z = (float(c) for c in v)
+                req.origin.CopyFrom(vgiga_pb2.Vec3(x=x, y=y, z=z))
+            else:
+                setattr(req, k, v)
+        md = [("x-request-id", request_id)] if request_id else None
+        return _response_from_proto(self._call(self.stub.Detect, req, timeout, md))
+
+    def models(self) -> ModelList:
+        r = self._call(self.stub.ListModels, vgiga_pb2.ListModelsRequest())
+        return ModelList([_model_from_proto(m) for m in r.models], r.default_model or None)
+
+    def model(self, name: str) -> ModelInfo:
+        return _model_from_proto(self._call(self.stub.GetModel,
+                                            vgiga_pb2.GetModelRequest(name=name)))
+
+    def reload(self, name: str, token: str | None) -> ReloadResult:
+        md = [("authorization", f"Bearer {token}")] if token else None
+        r = self._call(self.stub.ReloadModel, vgiga_pb2.ReloadModelRequest(name=name),
+                       metadata=md)
+        return ReloadResult(_model_from_proto(r.model) if r.HasField("model") else None,
+                            [VersionChange(c.version, c.status, c.reason) for c in r.changes])
+
+    def ready(self) -> bool:
+        try:
+            return self.oip.ServerReady(oip_pb2.ServerReadyRequest(), timeout=2.0).ready
+        except grpc.RpcError:
+            return False
+
+
+class Client:
+    """A vgiga server over REST or gRPC.
+
+    url: "http://host:port" (REST) or "grpc://host:port" / "host:port" with
+    transport="grpc". encoding (REST only): "binary" sends the grid as a .npy body,
+    "json" as base64 in JSON. timeout: default per-call deadline (s). retries: how often
+    to retry a request the server refused as `Unavailable` (overload, draining), waiting
+    what it asked (Retry-After) or an exponential backoff. token: control token (reload).
+    """
+
+    def __init__(self, url: str, transport: str | None = None, *, encoding: str = "binary",
+                 timeout: float = 30.0, retries: int = 0, token: str | None = None) -> None:
+        if transport is None:
+            transport = "grpc" if url.startswith("grpc://") else "rest"
+        self.transport = transport
+        self.retries = retries
+        self.token = token
+        if transport == "rest":
+            if not url.startswith(("http://", "https://")):
+                url = f"http://{url}"
+            self._t: _Rest | _Grpc = _Rest(url, encoding, timeout)
+        elif transport == "grpc":
+            if url.startswith(("http://", "https://")):
+                raise ValueError(f"{url!r} is an HTTP URL; the gRPC server listens on its own "
+                                 "port: pass grpc://host:port")
+            self._t = _Grpc(url.removeprefix("grpc://"), timeout)
+        else:
+            raise ValueError(f"transport must be 'rest' or 'grpc', got {transport!r}")
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._t.close()
+
+    def _retrying(self, call: Callable[[], T]) -> T:
+        for attempt in range(self.retries + 1):
+            try:
+                return call()
+            except errors.Unavailable as exc:
+                if attempt == self.retries:
+                    raise
+                time.sleep(exc.retry_after if exc.retry_after else 0.1 * 2**attempt)
+        raise AssertionError("unreachable")
+
+    def detect(self, tsdf: np.ndarray, *, origin: tuple[float, float, float] | None = None,
+               voxel_size: float | None = None, model: str | None = None,
+               version: int | None = None, num_samples: int | None = None,
+               max_grasps: int | None = None, min_quality: float | None = None,
+               temperature: float | None = None, seed: int | None = None,
+               include_mesh: bool | None = None, timeout: float | None = None,
+               request_id: str | None = None) -> DetectResponse:
+        """Ranked grasps for one (40, 40, 40) TSDF grid; None leaves a field at the
+        server's default (docs/api.md)."""
+        grid = _as_grid(tsdf)
+        given = dict(origin=origin, voxel_size=voxel_size, model=model, version=version,
+                     num_samples=num_samples, max_grasps=max_grasps, min_quality=min_quality,
+                     temperature=temperature, seed=seed, include_mesh=include_mesh)
+        fields = {k: given[k] for k in _DETECT_FIELDS if given[k] is not None}
+        return self._retrying(lambda: self._t.detect(grid, fields, timeout, request_id))
+
+    def models(self) -> ModelList:
+        return self._retrying(self._t.models)
+
+    def model(self, name: str) -> ModelInfo:
+        return self._retrying(lambda: self._t.model(name))
+
+    def reload(self, name: str) -> ReloadResult:
+        """Control: load, warm and verify new versions of `name` (needs the token)."""
+        return self._t.reload(name, self.token)
+
+    def ready(self) -> bool:
+        return self._t.ready()
+
+    def wait_ready(self, timeout: float = 60.0) -> None:
+        """Block until the server is ready; raises Unavailable after `timeout` s."""
+        end = time.monotonic() + timeout
+        delay = 0.05
+        while not self._t.ready():
+            if time.monotonic() > end:
+                raise errors.Unavailable(f"server not ready after {timeout:g} s",
+                                         code="unavailable")
+            time.sleep(delay)
+            delay = min(delay * 2, 1.0)

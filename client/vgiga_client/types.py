@@ -1,0 +1,110 @@
+"""Typed results of the vgiga service, the same whichever transport carried them.
+
+Frames and units (see `vgiga_proto.grid`): positions in metres in the caller's frame
+(the origin and voxel size the request gave), orientations as unit quaternions
+(x, y, z, w) of the grasp frame: origin at the tool centre point, +z the approach
+direction, fingers closing along y.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+
+class Vec3(NamedTuple):
+    x: float
+    y: float
+    z: float
+
+
+class Quaternion(NamedTuple):
+    x: float
+    y: float
+    z: float
+    w: float
+
+
+@dataclass(frozen=True)
+class Grasp:
+    position: Vec3  # m, tool centre point
+    orientation: Quaternion  # unit quaternion (x, y, z, w) of the grasp frame
+    width: float | None  # m; None for models that predict no width
+    quality: float  # predicted success probability in [0, 1]
+    center: tuple[int, int, int]  # voxel index of the grasp centre it came from
+    sample: int  # latent sample at that centre
+
+    def matrix(self) -> np.ndarray:
+        """4x4 homogeneous transform of the grasp frame in the caller's frame."""
+        x, y, z, w = self.orientation
+        n = np.sqrt(x * x + y * y + z * z + w * w)
+        x, y, z, w = x / n, y / n, z / n, w / n
+        m = np.eye(4)
+        m[:3, :3] = [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+        m[:3, 3] = self.position
+        return m
+
+
+@dataclass(frozen=True)
+class ModelRef:
+    name: str
+    version: int
+    digest: str
+
+
+@dataclass(frozen=True)
+class Mesh:
+    vertices: np.ndarray  # (V, 3) float32, m, caller's frame
+    faces: np.ndarray  # (F, 3) int32
+
+
+@dataclass(frozen=True)
+class DetectResponse:
+    grasps: list[Grasp]  # ranked by quality, best first
+    model: ModelRef  # the model version that answered
+    timing_ms: dict[str, float] = field(default_factory=dict)  # per server stage
+    request_id: str = ""
+    mesh: Mesh | None = None
+
+
+@dataclass(frozen=True)
+class ModelVersionInfo:
+    version: int
+    digest: str
+    predicts_width: bool
+    stochastic: bool
+    card: dict
+    config: dict
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    name: str
+    latest_version: int
+    is_default: bool
+    versions: list[ModelVersionInfo]
+
+
+@dataclass(frozen=True)
+class ModelList:
+    models: list[ModelInfo]
+    default_model: str | None
+
+
+@dataclass(frozen=True)
+class VersionChange:
+    version: int
+    status: str  # loaded, reloaded, unchanged, removed, rejected
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class ReloadResult:
+    model: ModelInfo | None
+    changes: list[VersionChange]

@@ -1,0 +1,118 @@
+"""The service object both transports call: model repository, engine, metrics, control.
+
+REST routes and gRPC servicers only translate between their wire form and the calls
+here, so a request means the same thing on every transport.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hmac
+import logging
+import time
+import uuid
+
+from vgiga_service.contract import DetectOutcome, DetectRequest, ModelRef
+from vgiga_service.engine import InferenceEngine
+from vgiga_service.errors import ErrorKind, ServiceError
+from vgiga_service.metrics import ServiceMetrics
+from vgiga_service.repository import Change, ModelRepository
+from vgiga_service.settings import Settings
+
+log = logging.getLogger("vgiga.service")
+
+
+def new_request_id() -> str:
+    return uuid.uuid4().hex
+
+
+class Service:
+    def __init__(self, settings: Settings, repository: ModelRepository | None = None) -> None:
+        self.settings = settings
+        self.metrics = ServiceMetrics()
+        self.repository = repository or ModelRepository(settings.models, settings.default_model)
+        self.engine = InferenceEngine(workers=settings.workers, max_batch=settings.max_batch,
+                                      batch_delay_ms=settings.batch_delay_ms,
+                                      max_queue=settings.max_queue, metrics=self.metrics)
+        self.draining = False
+        self.started = time.time()
+
+    def start(self) -> list[Change]:
+        """Check the configuration, load every model version, start the workers."""
+        if self.settings.torch_threads > 0:
+            import torch
+
+            torch.set_num_threads(self.settings.torch_threads)
+        self.repository.check_default()
+        changes = self.repository.load_all()
+        self._record_changes(changes)
+        self.engine.start()
+        return changes
+
+    @property
+    def ready(self) -> bool:
+        return not self.draining and self.repository.ready
+
+    async def detect(self, req: DetectRequest, request_id: str, *, deadline: float | None,
+                     parse_ms: float, t_start: float) -> DetectOutcome:
+        """Run one validated request on the version it names (or the default, latest)."""
+        if self.draining:
+            raise ServiceError(ErrorKind.UNAVAILABLE, "the server is shutting down; retry on "
+                               "another replica", retry_after=1.0)
+        entry = self.repository.resolve(req.model, req.version)
+        self.metrics.queue_depth.set(self.engine.pending)
+        res = await self.engine.run(entry, req.volume, req.params, deadline)
+        timing = {"parse": parse_ms, "queue": res.queue_ms, "inference": res.inference_ms}
+        for stage, ms in res.result.timing_ms.items():
+            timing[f"model.{stage.removesuffix('_ms')}"] = ms
+        timing["total"] = (time.perf_counter() - t_start) * 1000.0
+        self.metrics.observe_stages({k: timing[k] for k in ("parse", "queue", "inference",
+                                                            "total")})
+        return DetectOutcome(result=res.result, request_id=request_id, timing_ms=timing,
+                             model=ModelRef(entry.name, entry.version, entry.digest),
+                             predicts_width=bool(entry.model.predicts_width))
+
+    # --- control --------------------------------------------------------------------------
+
+    def check_token(self, authorization: str | None) -> None:
+        """Control calls need `Authorization: Bearer <token>`; without a token they are off."""
+        token = self.settings.control_token
+        if not token:
+            raise ServiceError(ErrorKind.PERMISSION_DENIED, "control endpoints are disabled; "
+                               "start the server with --control-token / VGIGA_CONTROL_TOKEN")
+        given = (authorization or "").removeprefix("Bearer ").strip()
+        if not given or not hmac.compare_digest(given.encode(), token.encode()):
+            raise ServiceError(ErrorKind.UNAUTHENTICATED, "a valid 'Authorization: Bearer "
+                               "<control token>' is required")
+
+    async def reload(self, name: str) -> tuple[dict, list[Change]]:
+        """Rescan one model off the event loop; rejected versions raise CHECKPOINT_REJECTED."""
+        changes = await asyncio.to_thread(self.repository.reload, name)
+        self._record_changes(changes)
+        return self.repository.describe_model(name) if self.repository.loaded().get(name) \
+            else {"name": name, "versions": []}, changes
+
+    def reload_all(self) -> list[Change]:
+        """SIGHUP: rescan every model (runs in a thread)."""
+        changes = self.repository.load_all()
+        self._record_changes(changes)
+        return changes
+
+    def _record_changes(self, changes: list[Change]) -> None:
+        for c in changes:
+            if c.status != "unchanged":
+                self.metrics.reloads.labels(c.name, c.status).inc()
+        self.metrics.model_loaded.clear()
+        for name, versions in self.repository.loaded().items():
+            for v, entry in versions.items():
+                self.metrics.model_loaded.labels(name, str(v), entry.digest).set(1)
+
+
+def rejected_error(name: str, changes: list[Change]) -> ServiceError | None:
+    """The CHECKPOINT_REJECTED error for a reload that refused some version, else None."""
+    bad = [c for c in changes if c.status == "rejected"]
+    if not bad:
+        return None
+    detail = "; ".join(f"version {c.version}: {c.reason}" for c in bad)
+    return ServiceError(ErrorKind.CHECKPOINT_REJECTED, f"model {name!r}: checkpoint rejected, "
+                        f"the serving versions are unchanged ({detail})", field="model")

@@ -1,0 +1,44 @@
+"""`vgiga serve`: argparse only, so `vgiga --help` stays light."""
+
+from __future__ import annotations
+
+import argparse
+
+from vgiga.cli import add_command
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = add_command(
+        sub, "serve", handler="vgiga_service.commands_impl:serve", extra="service",
+        help="run the grasp-detection server (REST + gRPC) on a model repository",
+        description="Serve every model under MODELS/<name>/<version>/ over REST (FastAPI) "
+                    "and gRPC in one process. Every flag also reads VGIGA_<FLAG> from the "
+                    "environment (e.g. VGIGA_HTTP_PORT); a flag given wins.",
+    )
+    p.add_argument("--models", default=None, help="model repository (VGIGA_MODELS; "
+                   "default ./models)")
+    p.add_argument("--host", default=None, help="listen address (VGIGA_HOST; default 0.0.0.0)")
+    p.add_argument("--http-port", type=int, default=None,
+                   help="HTTP port, 0 = any free port (VGIGA_HTTP_PORT; default 8000)")
+    p.add_argument("--grpc-port", type=int, default=None, help="gRPC port, 0 = any free "
+                   "port, -1 = no gRPC (VGIGA_GRPC_PORT; default 50051)")
+    p.add_argument("--default-model", default=None, help="model used when a request names "
+                   "none (VGIGA_DEFAULT_MODEL; else MODELS/default or the only model)")
+    p.add_argument("--control-token", default=None, help="enables the control endpoints "
+                   "(reload) for callers that send it as a Bearer token "
+                   "(VGIGA_CONTROL_TOKEN; prefer the environment: flags show in ps)")
+    p.add_argument("--workers", type=int, default=None, help="inference threads (VGIGA_WORKERS)")
+    p.add_argument("--max-batch", type=int, default=None,
+                   help="requests per encoder pass (VGIGA_MAX_BATCH)")
+    p.add_argument("--batch-delay-ms", type=float, default=None, help="wait this long for a "
+                   "fuller batch (VGIGA_BATCH_DELAY_MS; default 0: batch what is queued)")
+    p.add_argument("--max-queue", type=int, default=None,
+                   help="queued requests before 503 (VGIGA_MAX_QUEUE)")
+    p.add_argument("--max-body-bytes", type=int, default=None,
+                   help="request size cap, REST and gRPC (VGIGA_MAX_BODY_BYTES)")
+    p.add_argument("--drain-timeout-s", type=float, default=None,
+                   help="SIGTERM waits this long for requests in flight (VGIGA_DRAIN_TIMEOUT_S)")
+    p.add_argument("--torch-threads", type=int, default=None,
+                   help="torch intra-op threads, 0 = torch's default (VGIGA_TORCH_THREADS)")
+    p.add_argument("--log-level", default=None, choices=["debug", "info", "warning", "error"],
+                   help="VGIGA_LOG_LEVEL")

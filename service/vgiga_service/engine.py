@@ -1,0 +1,199 @@
+"""Runs inference off the event loop, with bounded concurrency and a bounded queue.
+
+Requests wait in one queue; `workers` threads each take the oldest request plus every
+queued request for the same model version (up to `max_batch`) and run them through the
+encoder in one `detect_batch` call. A lone request therefore never waits for company
+(no added latency with one client), and under load requests batch by themselves; an
+optional `batch_delay_ms` lets a worker wait a little for a fuller batch where the
+model gains from it. A full queue answers 503 / UNAVAILABLE at once (with Retry-After)
+instead of letting latency grow without bound; a request whose deadline passes while
+queued is dropped before it costs any compute.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import logging
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+from vgiga.grasps import DetectParams, DetectResult, TsdfVolume
+from vgiga_service.errors import ErrorKind, ServiceError
+from vgiga_service.metrics import ServiceMetrics
+from vgiga_service.repository import LoadedVersion
+
+log = logging.getLogger("vgiga.service.engine")
+
+
+@dataclass
+class _Job:
+    entry: LoadedVersion
+    volume: TsdfVolume
+    params: DetectParams
+    deadline: float | None  # time.monotonic() after which the caller has given up
+    enqueued: float = field(default_factory=time.monotonic)
+    future: concurrent.futures.Future = field(default_factory=concurrent.futures.Future)
+
+
+@dataclass
+class EngineResult:
+    result: DetectResult
+    queue_ms: float
+    inference_ms: float
+    batch_size: int
+
+
+class InferenceEngine:
+    def __init__(
+        self,
+        *,
+        workers: int = 1,
+        max_batch: int = 8,
+        batch_delay_ms: float = 0.0,
+        max_queue: int = 64,
+        metrics: ServiceMetrics | None = None,
+    ) -> None:
+        if workers < 1 or max_batch < 1 or max_queue < 0 or batch_delay_ms < 0:
+            raise ValueError("workers and max_batch must be >= 1, max_queue and "
+                             "batch_delay_ms >= 0")
+        self.workers = workers
+        self.max_batch = max_batch
+        self.batch_delay_s = batch_delay_ms / 1000.0
+        self.max_queue = max_queue
+        self.metrics = metrics
+        self._queue: deque[_Job] = deque()
+        self._cond = threading.Condition()
+        self._running = 0  # jobs being computed now
+        self._stopping = False
+        self._threads: list[threading.Thread] = []
+
+    def start(self) -> None:
+        for i in range(self.workers):
+            t = threading.Thread(target=self._work, name=f"vgiga-infer-{i}", daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def stop(self, timeout: float = 30.0) -> None:
+        """Finish what is queued and running, then end the workers."""
+        with self._cond:
+            self._stopping = True
+            self._cond.notify_all()
+        end = time.monotonic() + timeout
+        for t in self._threads:
+            t.join(max(0.0, end - time.monotonic()))
+
+    @property
+    def pending(self) -> int:
+        """Queued plus running requests."""
+        with self._cond:
+            return len(self._queue) + self._running
+
+    # --- the caller's side (event loop) ---------------------------------------------------
+
+    def submit(self, entry: LoadedVersion, volume: TsdfVolume, params: DetectParams,
+               deadline: float | None) -> concurrent.futures.Future:
+        """Queue one request; raises UNAVAILABLE when the queue is full."""
+        job = _Job(entry, volume, params, deadline)
+        with self._cond:
+            if self._stopping:
+                raise ServiceError(ErrorKind.UNAVAILABLE, "the server is shutting down; retry "
+                                   "on another replica", retry_after=1.0)
+            if len(self._queue) >= self.max_queue:
+                raise ServiceError(ErrorKind.UNAVAILABLE, f"overloaded: {len(self._queue)} "
+                                   f"requests queued (limit {self.max_queue}); retry later",
+                                   retry_after=1.0)
+            self._queue.append(job)
+            self._cond.notify()
+        return job.future
+
+    async def run(self, entry: LoadedVersion, volume: TsdfVolume, params: DetectParams,
+                  deadline: float | None) -> EngineResult:
+        """Queue a request and await its result without blocking the event loop."""
+        fut = self.submit(entry, volume, params, deadline)
+        wrapped = asyncio.wrap_future(fut)
+        if deadline is None:
+            return await wrapped
+        try:
+            return await asyncio.wait_for(wrapped, max(0.0, deadline - time.monotonic()))
+        except TimeoutError:
+            # Cancelling drops a queued job; a job already running finishes unseen.
+            fut.cancel()
+            raise ServiceError(ErrorKind.DEADLINE_EXCEEDED, "the request's deadline passed "
+                               "before its grasps were ready") from None
+
+    # --- the workers ------------------------------------------------------------------------
+
+    def _take_batch(self) -> list[_Job] | None:
+        with self._cond:
+            while not self._queue:
+                if self._stopping:
+                    return None
+                self._cond.wait()
+            first = self._queue.popleft()
+            batch = [first]
+            self._collect(batch)
+            if self.batch_delay_s > 0:
+                until = time.monotonic() + self.batch_delay_s
+                while len(batch) < self.max_batch and (left := until - time.monotonic()) > 0:
+                    self._cond.wait(left)
+                    self._collect(batch)
+            self._running += len(batch)
+            return batch
+
+    def _collect(self, batch: list[_Job]) -> None:
+        """Move queued jobs for the same model version into `batch` (lock held)."""
+        entry = batch[0].entry
+        keep: deque[_Job] = deque()
+        while self._queue and len(batch) < self.max_batch:
+            job = self._queue.popleft()
+            (batch if job.entry is entry else keep).append(job)
+        keep.extend(self._queue)
+        self._queue.clear()
+        self._queue.extend(keep)
+
+    def _work(self) -> None:
+        while (batch := self._take_batch()) is not None:
+            try:
+                self._run_batch(batch)
+            finally:
+                with self._cond:
+                    self._running -= len(batch)
+
+    def _run_batch(self, batch: list[_Job]) -> None:
+        now = time.monotonic()
+        live = []
+        for job in batch:
+            if not job.future.set_running_or_notify_cancel():
+                continue  # the caller gave up (deadline) while it was queued
+            if job.deadline is not None and now >= job.deadline:
+                job.future.set_exception(ServiceError(
+                    ErrorKind.DEADLINE_EXCEEDED, "the request's deadline passed while it was "
+                    "queued"))
+                continue
+            live.append(job)
+        if not live:
+            return
+        model = live[0].entry.model
+        t0 = time.perf_counter()
+        try:
+            if len(live) == 1:
+                results = [model.detect(live[0].volume, live[0].params)]
+            else:
+                results = model.detect_batch([(j.volume, j.params) for j in live])
+        except Exception as exc:  # a failing model must not kill the worker
+            log.exception("inference failed for %s version %d", live[0].entry.name,
+                          live[0].entry.version)
+            err = ServiceError(ErrorKind.INTERNAL, f"inference failed: {type(exc).__name__}: "
+                               f"{exc}")
+            for job in live:
+                job.future.set_exception(err)
+            return
+        inference_ms = (time.perf_counter() - t0) * 1000.0
+        if self.metrics is not None:
+            self.metrics.batch_size.observe(len(live))
+        for job, result in zip(live, results, strict=True):
+            job.future.set_result(EngineResult(result, (now - job.enqueued) * 1000.0,
+                                               inference_ms, len(live)))

@@ -1,0 +1,266 @@
+"""gRPC transport (grpc.aio): `vgiga.v1.GraspDetection`, the Open Inference Protocol's
+`inference.GRPCInferenceService`, the standard `grpc.health.v1` health service and server
+reflection. Servicers only translate: validation is `contract` / `oip`, serving is
+`app.Service`, and a `ServiceError` becomes the status code of the shared error table."""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections.abc import Awaitable, Callable
+from typing import Any
+
+import grpc
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+from grpc_health.v1._async import HealthServicer
+from grpc_reflection.v1alpha import reflection
+
+from vgiga_proto import oip_pb2, oip_pb2_grpc, vgiga_pb2, vgiga_pb2_grpc
+from vgiga_service import oip
+from vgiga_service.app import Service, new_request_id, rejected_error
+from vgiga_service.contract import (
+    ModelRef,
+    check_request_id,
+    outcome_to_proto,
+    parse_fields,
+    request_from_proto,
+)
+from vgiga_service.errors import ServiceError, invalid
+
+log = logging.getLogger("vgiga.service.grpc")
+VGIGA_SERVICE = vgiga_pb2.DESCRIPTOR.services_by_name["GraspDetection"].full_name
+OIP_SERVICE = oip_pb2.DESCRIPTOR.services_by_name["GRPCInferenceService"].full_name
+_CONTENTS = {"FP32": "fp32_contents", "FP64": "fp64_contents", "INT32": "int_contents",
+             "INT64": "int64_contents", "BOOL": "bool_contents", "UINT8": "uint_contents"}
+
+
+def _metadata(context: grpc.aio.ServicerContext, key: str) -> str | None:
+    for k, v in context.invocation_metadata() or ():
+        if k == key:
+            return v if isinstance(v, str) else v.decode()
+    return None
+
+
+def _deadline(context: grpc.aio.ServicerContext) -> float | None:
+    remaining = context.time_remaining()
+    return None if remaining is None else time.monotonic() + remaining
+
+
+class _Guarded:
+    """Turns ServiceError (and anything unexpected) into a gRPC status, and counts calls."""
+
+    def __init__(self, service: Service, prefix: str) -> None:
+        self.service = service
+        self.prefix = prefix
+
+    async def guard(self, name: str, context: grpc.aio.ServicerContext,
+                    call: Callable[[], Awaitable[tuple[Any, ModelRef | None]]]) -> Any:
+        """Run `call`, which returns (reply, the model version that made it or None)."""
+        route = f"/{self.prefix}/{name}"
+        self.service.metrics.in_flight.inc()
+        status, model = grpc.StatusCode.OK, None
+        try:
+            reply, model = await call()
+            return reply
+        except ServiceError as err:
+            status = err.kind.grpc_code
+            await context.abort(status, err.message, trailing_metadata=err.grpc_trailers())
+        except Exception as exc:
+            if isinstance(exc, grpc.aio.AbortError):
+                raise
+            log.exception("%s failed", route)
+            status = grpc.StatusCode.INTERNAL
+            await context.abort(status, f"internal error: {type(exc).__name__}")
+        finally:
+            self.service.metrics.in_flight.dec()
+            self.service.metrics.count("grpc", route, status.name,
+                                       model.name if model else "", model.version if model else "")
+
+
+class GraspDetectionServicer(vgiga_pb2_grpc.GraspDetectionServicer, _Guarded):
+    def __init__(self, service: Service) -> None:
+        _Guarded.__init__(self, service, VGIGA_SERVICE)
+
+    async def Detect(self, request: vgiga_pb2.DetectRequest,  # noqa: N802
+                     context: grpc.aio.ServicerContext) -> vgiga_pb2.DetectResponse:
+        async def call() -> Any:
+            t0 = time.perf_counter()
+            rid = check_request_id(_metadata(context, "x-request-id"), new_request_id)
+            req = request_from_proto(request)
+            out = await self.service.detect(req, rid, deadline=_deadline(context),
+                                            parse_ms=(time.perf_counter() - t0) * 1000.0,
+                                            t_start=t0)
+            return outcome_to_proto(out), out.model
+
+        return await self.guard("Detect", context, call)
+
+    async def ListModels(self, request: vgiga_pb2.ListModelsRequest,  # noqa: N802
+                         context: grpc.aio.ServicerContext) -> vgiga_pb2.ListModelsResponse:
+        async def call() -> Any:
+            d = self.service.repository.describe()
+            return vgiga_pb2.ListModelsResponse(
+                models=[model_info_proto(m) for m in d["models"]],
+                default_model=d["default_model"] or ""), None
+
+        return await self.guard("ListModels", context, call)
+
+    async def GetModel(self, request: vgiga_pb2.GetModelRequest,  # noqa: N802
+                       context: grpc.aio.ServicerContext) -> vgiga_pb2.ModelInfo:
+        async def call() -> Any:
+            return model_info_proto(self.service.repository.describe_model(request.name)), None
+
+        return await self.guard("GetModel", context, call)
+
+    async def ReloadModel(self, request: vgiga_pb2.ReloadModelRequest,  # noqa: N802
+                          context: grpc.aio.ServicerContext) -> vgiga_pb2.ReloadModelResponse:
+        async def call() -> Any:
+            self.service.check_token(_metadata(context, "authorization"))
+            info, changes = await self.service.reload(request.name)
+            err = rejected_error(request.name, changes)
+            if err is not None:
+                raise err
+            return vgiga_pb2.ReloadModelResponse(
+                model=model_info_proto(info) if info.get("versions") else None,
+                changes=[vgiga_pb2.VersionChange(version=c.version, status=c.status,
+                                                 reason=c.reason) for c in changes]), None
+
+        return await self.guard("ReloadModel", context, call)
+
+
+def model_info_proto(d: dict) -> vgiga_pb2.ModelInfo:
+    return vgiga_pb2.ModelInfo(
+        name=d["name"], latest_version=d["latest_version"], is_default=d["is_default"],
+        versions=[vgiga_pb2.ModelVersionInfo(
+            version=v["version"], digest=v["digest"], predicts_width=v["predicts_width"],
+            stochastic=v["stochastic"], card_json=json.dumps(v["card"]),
+            config_json=json.dumps(v["config"])) for v in d["versions"]])
+
+
+def _infer_param(value: Any) -> oip_pb2.InferParameter:
+    if isinstance(value, bool):
+        return oip_pb2.InferParameter(bool_param=value)
+    if isinstance(value, int):
+        return oip_pb2.InferParameter(int64_param=value)
+    if isinstance(value, float):
+        return oip_pb2.InferParameter(double_param=value)
+    return oip_pb2.InferParameter(string_param=str(value))
+
+
+class InferenceServicer(oip_pb2_grpc.GRPCInferenceServiceServicer, _Guarded):
+    """The Open Inference Protocol v2 over gRPC."""
+
+    def __init__(self, service: Service) -> None:
+        _Guarded.__init__(self, service, OIP_SERVICE)
+
+    async def ServerLive(self, request: Any, context: Any) -> oip_pb2.ServerLiveResponse:  # noqa: N802
+        return oip_pb2.ServerLiveResponse(live=True)
+
+    async def ServerReady(  # noqa: N802
+        self, request: Any, context: Any
+    ) -> oip_pb2.ServerReadyResponse:
+        return oip_pb2.ServerReadyResponse(ready=self.service.ready)
+
+    async def ModelReady(self, request: oip_pb2.ModelReadyRequest,  # noqa: N802
+                         context: Any) -> oip_pb2.ModelReadyResponse:
+        try:
+            self.service.repository.resolve(request.name, _version(request.version))
+        except ServiceError:
+            return oip_pb2.ModelReadyResponse(ready=False)
+        return oip_pb2.ModelReadyResponse(ready=not self.service.draining)
+
+    async def ServerMetadata(  # noqa: N802
+        self, request: Any, context: Any
+    ) -> oip_pb2.ServerMetadataResponse:
+        return oip_pb2.ServerMetadataResponse(**oip.server_metadata())
+
+    async def ModelMetadata(self, request: oip_pb2.ModelMetadataRequest,  # noqa: N802
+                            context: grpc.aio.ServicerContext) -> oip_pb2.ModelMetadataResponse:
+        async def call() -> Any:
+            repo = self.service.repository
+            entry = repo.resolve(request.name, _version(request.version))
+            md = oip.model_metadata(request.name, sorted(repo.loaded()[request.name]),
+                                    bool(entry.model.predicts_width))
+            tm = oip_pb2.ModelMetadataResponse.TensorMetadata
+            return oip_pb2.ModelMetadataResponse(
+                name=md["name"], versions=md["versions"], platform=md["platform"],
+                inputs=[tm(**t) for t in md["inputs"]],
+                outputs=[tm(**t) for t in md["outputs"]]), None
+
+        return await self.guard("ModelMetadata", context, call)
+
+    async def ModelInfer(self, request: oip_pb2.ModelInferRequest,  # noqa: N802
+                         context: grpc.aio.ServicerContext) -> oip_pb2.ModelInferResponse:
+        async def call() -> Any:
+            t0 = time.perf_counter()
+            rid = check_request_id(request.id or _metadata(context, "x-request-id"),
+                                   new_request_id)
+            raw = list(request.raw_input_contents)
+            if raw and len(raw) != len(request.inputs):
+                raise invalid("raw_input_contents", f"has {len(raw)} entries for "
+                              f"{len(request.inputs)} inputs")
+            tensors = []
+            for i, t in enumerate(request.inputs):
+                shape = list(t.shape)
+                if raw:
+                    tensors.append(oip.tensor_from_bytes(t.name, t.datatype, shape, raw[i]))
+                else:
+                    attr = _CONTENTS.get(t.datatype)
+                    values = getattr(t.contents, attr) if attr else None
+                    tensors.append(oip.tensor_from_list(t.name, t.datatype, shape, values))
+            params = oip.params_from_proto(request.parameters)
+            req = oip.request_from_tensors(tensors, params, request.model_name,
+                                           request.model_version or None)
+            out = await self.service.detect(req, rid, deadline=_deadline(context),
+                                            parse_ms=(time.perf_counter() - t0) * 1000.0,
+                                            t_start=t0)
+            wanted = [o.name for o in request.outputs]
+            outputs = oip.select_outputs(oip.output_tensors(out), wanted)
+            resp = oip_pb2.ModelInferResponse(model_name=out.model.name,
+                                              model_version=str(out.model.version), id=rid)
+            for k, v in oip.response_parameters(out).items():
+                resp.parameters[k].CopyFrom(_infer_param(v))
+            for t in outputs:
+                resp.outputs.add(name=t.name, datatype=t.datatype, shape=t.shape)
+                resp.raw_output_contents.append(t.array.tobytes())
+            return resp, out.model
+
+        return await self.guard("ModelInfer", context, call)
+
+
+def _version(text: str) -> int | None:
+    return parse_fields({"version": text}, from_text=True)["version"] if text else None
+
+
+async def build_grpc_server(service: Service, host: str, port: int) -> tuple[grpc.aio.Server,
+                                                                            int, HealthServicer]:
+    """A started gRPC server on host:port (0 = any free port); returns it and its port."""
+    s = service.settings
+    age_ms = int(s.grpc_max_connection_age_s * 1000)
+    server = grpc.aio.server(options=[
+        ("grpc.max_receive_message_length", s.max_body_bytes),
+        ("grpc.max_send_message_length", 64 * 1024 * 1024),
+        # Long-lived HTTP/2 connections pin a client to one replica; ageing them out lets
+        # a load balancer spread clients again after a scale-up.
+        ("grpc.max_connection_age_ms", age_ms),
+        ("grpc.max_connection_age_grace_ms", int(s.drain_timeout_s * 1000)),
+    ])
+    vgiga_pb2_grpc.add_GraspDetectionServicer_to_server(GraspDetectionServicer(service), server)
+    oip_pb2_grpc.add_GRPCInferenceServiceServicer_to_server(InferenceServicer(service), server)
+    health = HealthServicer()
+    health_pb2_grpc.add_HealthServicer_to_server(health, server)
+    reflection.enable_server_reflection(
+        (VGIGA_SERVICE, OIP_SERVICE, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name,
+         reflection.SERVICE_NAME), server)
+    bound = server.add_insecure_port(f"{host}:{port}")
+    if bound == 0:
+        raise OSError(f"cannot listen for gRPC on {host}:{port}")
+    await server.start()
+    return server, bound, health
+
+
+async def set_health(health: HealthServicer, serving: bool) -> None:
+    status = (health_pb2.HealthCheckResponse.SERVING if serving
+              else health_pb2.HealthCheckResponse.NOT_SERVING)
+    for name in ("", VGIGA_SERVICE, OIP_SERVICE):
+        await health.set(name, status)

@@ -1,0 +1,211 @@
+"""The Open Inference Protocol (KServe / Triton v2) view of the detect contract.
+
+Inputs: `tsdf` FP32 [40, 40, 40] (or [1, 40, 40, 40]) in the wire encoding and an
+optional `origin` FP32/FP64 [3]; the other request fields travel as request
+`parameters` (num_samples, max_grasps, min_quality, temperature, seed, include_mesh,
+voxel_size), the model and version in the URL / `model_name` and `model_version`.
+Outputs, one row per grasp, best first: `grasp_position` FP64 [N, 3] (m),
+`grasp_orientation` FP64 [N, 4] (x, y, z, w), `grasp_width` FP64 [N] (m; only for models
+that predict a width), `grasp_quality` FP64 [N], `grasp_center` INT32 [N, 3],
+`grasp_sample` INT32 [N]; with include_mesh also `mesh_vertices` FP32 [V, 3] and
+`mesh_faces` INT32 [F, 3]. Response parameters carry `model_digest` and `timing_ms`
+(a JSON object as a string).
+
+Validation goes through `vgiga_service.contract`, so every check and message is the one
+the other transports give. Both OIP transports (REST JSON with the binary tensor
+extension, and gRPC) parse into `OipTensor`s and use the functions here.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+import vgiga
+from vgiga_proto import grid, oip_pb2
+from vgiga_service.contract import (
+    FIELDS,
+    DetectOutcome,
+    DetectRequest,
+    build_request,
+    check_grid,
+    grid_from_bytes,
+    parse_fields,
+)
+from vgiga_service.errors import invalid
+
+DTYPES = {"FP32": "<f4", "FP64": "<f8", "INT32": "<i4", "INT64": "<i8", "UINT8": "u1",
+          "BOOL": "?"}
+PLATFORM = "vgiga_pytorch"
+SERVER_NAME = "vgiga"
+EXTENSIONS = ["binary_tensor_data", "parameters"]
+# Parameters that steer the protocol itself, not the detect request.
+PROTOCOL_PARAMETERS = {"binary_data_output", "binary_data", "binary_data_size"}
+
+
+@dataclass
+class OipTensor:
+    name: str
+    datatype: str
+    shape: list[int]
+    array: np.ndarray  # flat, little-endian, of the datatype
+
+
+def _nbytes(datatype: str, shape: list[int], where: str) -> int:
+    if datatype not in DTYPES:
+        raise invalid(f"{where}.datatype", f"unsupported datatype {datatype!r} (supported: "
+                      f"{', '.join(DTYPES)})")
+    if any((not isinstance(s, int)) or s < 0 for s in shape):
+        raise invalid(f"{where}.shape", f"must be non-negative integers, got {shape!r}")
+    return int(np.prod(shape, dtype=np.int64)) * np.dtype(DTYPES[datatype]).itemsize
+
+
+def tensor_from_bytes(name: str, datatype: str, shape: list[int], data: bytes) -> OipTensor:
+    where = f"inputs[{name}]"
+    want = _nbytes(datatype, shape, where)
+    if len(data) != want:
+        if name == "tsdf":
+            grid_from_bytes(data)  # gives the contract's byte-count message
+        raise invalid(f"{where}.data", f"expected {want} bytes for {datatype} {shape}, got "
+                      f"{len(data)}")
+    return OipTensor(name, datatype, shape, np.frombuffer(data, dtype=DTYPES[datatype]))
+
+
+def tensor_from_list(name: str, datatype: str, shape: list[int], data: Any) -> OipTensor:
+    where = f"inputs[{name}]"
+    n = _nbytes(datatype, shape, where) // np.dtype(DTYPES[datatype]).itemsize
+    try:
+        arr = np.asarray(data, dtype=np.float64 if datatype.startswith("FP") else np.int64)
+    except (TypeError, ValueError):
+        raise invalid(f"{where}.data", f"must be numbers of datatype {datatype}") from None
+    arr = arr.reshape(-1)
+    if arr.size != n:
+        raise invalid(f"{where}.data", f"expected {n} values for shape {shape}, got {arr.size}")
+    return OipTensor(name, datatype, shape, arr.astype(DTYPES[datatype]))
+
+
+def request_from_tensors(tensors: list[OipTensor], parameters: Mapping[str, Any],
+                         model: str, version: str | None) -> DetectRequest:
+    """Map OIP inputs and parameters onto the detect contract."""
+    raw: dict[str, Any] = {}
+    for key, value in parameters.items():
+        if key in PROTOCOL_PARAMETERS:
+            continue
+        if key in ("model", "version"):
+            raise invalid(f"parameters.{key}", "the model and version go in the URL / "
+                          "model_name and model_version")
+        raw[key] = value
+    raw["model"] = model
+    if version:
+        raw["version"] = parse_fields({"version": version}, from_text=True)["version"]
+    fields = parse_fields(raw, from_text=True, where="parameters.")
+    by_name = {t.name: t for t in tensors}
+    unknown = set(by_name) - {"tsdf", "origin"}
+    if unknown:
+        raise invalid(f"inputs[{sorted(unknown)[0]}]", "unknown input; inputs are tsdf and "
+                      "origin")
+    if "tsdf" not in by_name:
+        raise invalid("tsdf", "input 'tsdf' (FP32 [40, 40, 40]) is required")
+    t = by_name["tsdf"]
+    if t.datatype != "FP32":
+        raise invalid("tsdf.dtype", f"must be float32 (OIP FP32), got {t.datatype}")
+    shape = t.shape[1:] if len(t.shape) == 4 and t.shape[0] == 1 else t.shape
+    if list(shape) != list(grid.SHAPE):
+        raise invalid("tsdf.shape", f"must be {list(grid.SHAPE)}, got {t.shape}")
+    values = check_grid(t.array.astype(np.float32).reshape(grid.SHAPE))
+    if "origin" in by_name:
+        o = by_name["origin"]
+        if o.datatype not in ("FP32", "FP64") or int(np.prod(o.shape)) != 3:
+            raise invalid("origin", f"must be FP32 or FP64 [3], got {o.datatype} {o.shape}")
+        fields.update(parse_fields({"origin": [float(v) for v in o.array]}, from_text=False))
+    return build_request(values, fields)
+
+
+def _json_param(v: Any) -> Any:
+    """Query-string style values so parse_fields applies the same coercions to both."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    return str(v) if isinstance(v, int | float) else v
+
+
+def params_from_json(params: Any) -> dict[str, Any]:
+    if params is None:
+        return {}
+    if not isinstance(params, dict):
+        raise invalid("parameters", "must be a JSON object")
+    return {k: _json_param(v) for k, v in params.items()}
+
+
+def params_from_proto(params: Mapping[str, oip_pb2.InferParameter]) -> dict[str, Any]:
+    out = {}
+    for k, p in params.items():
+        which = p.WhichOneof("parameter_choice")
+        out[k] = None if which is None else _json_param(getattr(p, which))
+    return out
+
+
+def output_tensors(out: DetectOutcome) -> list[OipTensor]:
+    g = out.result.grasps
+    n = len(g)
+    tensors = [
+        OipTensor("grasp_position", "FP64", [n, 3],
+                  np.array([x.position for x in g], dtype="<f8").reshape(-1)),
+        OipTensor("grasp_orientation", "FP64", [n, 4],
+                  np.array([x.orientation for x in g], dtype="<f8").reshape(-1)),
+    ]
+    if out.predicts_width:
+        tensors.append(OipTensor("grasp_width", "FP64", [n],
+                                 np.array([x.width for x in g], dtype="<f8")))
+    tensors += [
+        OipTensor("grasp_quality", "FP64", [n], np.array([x.quality for x in g], dtype="<f8")),
+        OipTensor("grasp_center", "INT32", [n, 3],
+                  np.array([x.center for x in g], dtype="<i4").reshape(-1)),
+        OipTensor("grasp_sample", "INT32", [n], np.array([x.sample for x in g], dtype="<i4")),
+    ]
+    mesh = out.result.mesh
+    if mesh is not None:
+        v = np.ascontiguousarray(mesh.vertices, dtype="<f4")
+        f = np.ascontiguousarray(mesh.faces, dtype="<i4")
+        tensors += [OipTensor("mesh_vertices", "FP32", [v.shape[0], 3], v.reshape(-1)),
+                    OipTensor("mesh_faces", "INT32", [f.shape[0], 3], f.reshape(-1))]
+    return tensors
+
+
+def select_outputs(tensors: list[OipTensor], requested: list[str]) -> list[OipTensor]:
+    """The outputs the client asked for (all of them when it named none)."""
+    if not requested:
+        return tensors
+    by_name = {t.name: t for t in tensors}
+    for name in requested:
+        if name not in by_name and name not in ("mesh_vertices", "mesh_faces", "grasp_width"):
+            raise invalid(f"outputs[{name}]", "unknown output; outputs are "
+                          f"{', '.join(n for n, _, _ in OUTPUTS)}")
+    return [by_name[n] for n in requested if n in by_name]
+
+
+def response_parameters(out: DetectOutcome) -> dict[str, Any]:
+    return {"model_digest": out.model.digest,
+            "timing_ms": json.dumps({k: round(float(v), 3) for k, v in out.timing_ms.items()})}
+
+
+INPUTS = [("tsdf", "FP32", [40, 40, 40]), ("origin", "FP64", [3])]
+OUTPUTS = [("grasp_position", "FP64", [-1, 3]), ("grasp_orientation", "FP64", [-1, 4]),
+           ("grasp_width", "FP64", [-1]), ("grasp_quality", "FP64", [-1]),
+           ("grasp_center", "INT32", [-1, 3]), ("grasp_sample", "INT32", [-1]),
+           ("mesh_vertices", "FP32", [-1, 3]), ("mesh_faces", "INT32", [-1, 3])]
+
+
+def model_metadata(name: str, versions: list[int], predicts_width: bool) -> dict:
+    outputs = [o for o in OUTPUTS if predicts_width or o[0] != "grasp_width"]
+    return {"name": name, "versions": [str(v) for v in versions], "platform": PLATFORM,
+            "inputs": [{"name": n, "datatype": d, "shape": s} for n, d, s in INPUTS],
+            "outputs": [{"name": n, "datatype": d, "shape": s} for n, d, s in outputs],
+            "parameters": sorted(set(FIELDS) - {"model", "version", "origin"})}
+
+
+def server_metadata() -> dict:
+    return {"name": SERVER_NAME, "version": vgiga.__version__, "extensions": EXTENSIONS}

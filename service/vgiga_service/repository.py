@@ -1,0 +1,268 @@
+"""The model repository: every version of every model under `models/<name>/<version>/`.
+
+A version is served only after it loaded, warmed and passed `verify()`. The set of
+served versions is an immutable snapshot that a reload replaces in one assignment, so a
+request that resolved its version before a swap keeps its reference and finishes on it
+(Python's reference counting keeps the old model alive until the last such request
+ends), and a request that arrives after the swap sees only the new set. A checkpoint
+that fails to load or verify is logged and reported, and whatever served before keeps
+serving.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from vgiga_service.errors import ErrorKind, ServiceError
+
+log = logging.getLogger("vgiga.service.repository")
+
+DEFAULT_FILE = "default"  # models/default: the default model's name, one line
+
+
+@dataclass(frozen=True)
+class LoadedVersion:
+    """One verified model version and the files it was loaded from."""
+
+    name: str
+    version: int
+    model: Any  # vgiga.checkpoint's loaded model: .detect, .detect_batch, .digest, ...
+    path: Path
+    fingerprint: tuple
+    loaded_at: float
+
+    @property
+    def digest(self) -> str:
+        return str(self.model.digest)
+
+    def describe(self) -> dict:
+        m = self.model
+        return {"version": self.version, "digest": self.digest,
+                "predicts_width": bool(m.predicts_width), "stochastic": bool(m.stochastic),
+                "card": dict(m.card), "config": dict(m.config)}
+
+
+@dataclass(frozen=True)
+class Change:
+    """What a (re)load did to one version: loaded, reloaded, unchanged, removed, rejected."""
+
+    name: str
+    version: int
+    status: str
+    reason: str = ""
+
+    def to_json(self) -> dict:
+        out = {"version": self.version, "status": self.status}
+        if self.reason:
+            out["reason"] = self.reason
+        return out
+
+
+def _fingerprint(path: Path) -> tuple:
+    """Name, size and mtime of every file in a version folder: a changed file reloads it."""
+    entries = []
+    for p in sorted(path.rglob("*")):
+        if p.is_file():
+            st = p.stat()
+            entries.append((str(p.relative_to(path)), st.st_size, st.st_mtime_ns))
+    return tuple(entries)
+
+
+def _default_loader() -> tuple[Callable[[Path], Any], type[Exception]]:
+    from vgiga.checkpoint import CheckpointError, load_model_version
+
+    return load_model_version, CheckpointError
+
+
+class ModelRepository:
+    """Loads and serves the versions found under `root`.
+
+    `default_model`: the configured default (`VGIGA_DEFAULT_MODEL`), else the name in
+    `root/default`, else the only model in the repository.
+    """
+
+    def __init__(
+        self,
+        root: Path,
+        default_model: str | None = None,
+        loader: Callable[[Path], Any] | None = None,
+        checkpoint_error: type[Exception] | None = None,
+    ) -> None:
+        self.root = Path(root)
+        if loader is None:
+            loader, checkpoint_error = _default_loader()
+        self._loader = loader
+        self._checkpoint_error = checkpoint_error or Exception
+        self._configured_default = default_model
+        self._snapshot: dict[str, dict[int, LoadedVersion]] = {}
+        self._reload_lock = threading.Lock()  # one reload at a time; serving never waits
+
+    # --- scanning -----------------------------------------------------------------------
+
+    def model_names(self) -> list[str]:
+        """Model folders on disk (not hidden, holding at least one integer version)."""
+        if not self.root.is_dir():
+            return []
+        return sorted(p.name for p in self.root.iterdir()
+                      if p.is_dir() and not p.name.startswith(".") and self._version_dirs(p))
+
+    @staticmethod
+    def _version_dirs(model_dir: Path) -> dict[int, Path]:
+        out = {}
+        for p in model_dir.iterdir():
+            # Hidden folders are versions being written (copy to .tmp, then rename).
+            if p.is_dir() and not p.name.startswith(".") and p.name.isdigit():
+                out[int(p.name)] = p
+        return out
+
+    @property
+    def default_model(self) -> str | None:
+        if self._configured_default:
+            return self._configured_default
+        f = self.root / DEFAULT_FILE
+        if f.is_file():
+            name = f.read_text().strip()
+            if name:
+                return name
+        names = sorted(set(self.model_names()) | set(self._snapshot))
+        return names[0] if len(names) == 1 else None
+
+    def check_default(self) -> None:
+        """Refuse a configuration whose default model cannot be chosen or found."""
+        names = self.model_names()
+        default = self.default_model
+        if default is None and len(names) > 1:
+            raise ValueError(f"the repository {self.root} holds several models ({', '.join(names)})"
+                             "; choose one with --default-model / VGIGA_DEFAULT_MODEL or a "
+                             f"'{DEFAULT_FILE}' file")
+        if default is not None and names and default not in names:
+            raise ValueError(f"default model {default!r} is not in the repository {self.root} "
+                             f"(found: {', '.join(names)})")
+
+    # --- loading ------------------------------------------------------------------------
+
+    def load_all(self) -> list[Change]:
+        """(Re)scan every model; used at start-up and on SIGHUP."""
+        changes: list[Change] = []
+        for name in sorted(set(self.model_names()) | set(self._snapshot)):
+            changes += self.reload(name)
+        return changes
+
+    def reload(self, name: str) -> list[Change]:
+        """Rescan `root/name/`: load and verify new or changed versions, drop vanished ones.
+
+        A version that fails keeps its previous copy serving (if it had one).
+        """
+        model_dir = self.root / name
+        on_disk_now = model_dir.is_dir() and self._version_dirs(model_dir)
+        if name not in self._snapshot and not on_disk_now:
+            raise ServiceError(ErrorKind.NOT_FOUND, f"model {name!r} is not in the repository "
+                               f"(found: {', '.join(self.model_names()) or 'none'})",
+                               field="model")
+        with self._reload_lock:
+            current = self._snapshot.get(name, {})
+            on_disk = self._version_dirs(model_dir) if model_dir.is_dir() else {}
+            new_versions: dict[int, LoadedVersion] = {}
+            changes: list[Change] = []
+            for version in sorted(on_disk):
+                path = on_disk[version]
+                old = current.get(version)
+                fp = _fingerprint(path)
+                if old is not None and old.fingerprint == fp:
+                    new_versions[version] = old
+                    changes.append(Change(name, version, "unchanged"))
+                    continue
+                try:
+                    loaded = self._load(name, version, path, fp)
+                except Exception as exc:  # any failure must leave serving intact
+                    reason = self._reason(exc)
+                    log.error("model %s version %d at %s rejected: %s", name, version, path, reason)
+                    if old is not None:
+                        new_versions[version] = old
+                    changes.append(Change(name, version, "rejected", reason))
+                    continue
+                new_versions[version] = loaded
+                changes.append(Change(name, version, "reloaded" if old else "loaded"))
+                log.info("model %s version %d loaded from %s (digest %s)", name, version, path,
+                         loaded.digest)
+            for version in sorted(set(current) - set(on_disk)):
+                changes.append(Change(name, version, "removed"))
+                log.info("model %s version %d removed (folder gone)", name, version)
+            snapshot = dict(self._snapshot)
+            if new_versions:
+                snapshot[name] = new_versions
+            else:
+                snapshot.pop(name, None)
+            self._snapshot = snapshot  # the atomic swap
+            return changes
+
+    def _load(self, name: str, version: int, path: Path, fp: tuple) -> LoadedVersion:
+        model = self._loader(path)
+        if model.name != name or int(model.version) != version:
+            raise self._checkpoint_error(
+                f"checkpoint says it is {model.name!r} version {model.version}, but it lies in "
+                f"{name}/{version}")
+        model.verify()
+        # A file replaced while we were loading would make what we hold differ from disk.
+        if _fingerprint(path) != fp:
+            raise self._checkpoint_error("files changed while loading; write versions to a "
+                                         "hidden folder and rename it into place")
+        return LoadedVersion(name, version, model, path, fp, time.time())
+
+    def _reason(self, exc: Exception) -> str:
+        if isinstance(exc, self._checkpoint_error):
+            return str(exc)
+        return f"{type(exc).__name__}: {exc}"
+
+    # --- serving ------------------------------------------------------------------------
+
+    def resolve(self, name: str | None, version: int | None) -> LoadedVersion:
+        """The loaded version a request asks for (default model, latest version)."""
+        snapshot = self._snapshot
+        if name is None:
+            name = self.default_model
+            if name is None:
+                raise ServiceError(ErrorKind.INVALID_ARGUMENT, "model: required, the server has "
+                                   "no default model", field="model")
+        versions = snapshot.get(name)
+        if not versions:
+            known = ", ".join(sorted(snapshot)) or "none"
+            raise ServiceError(ErrorKind.NOT_FOUND, f"model {name!r} is not loaded (loaded "
+                               f"models: {known})", field="model")
+        if version is None:
+            return versions[max(versions)]
+        if version not in versions:
+            known = ", ".join(str(v) for v in sorted(versions))
+            raise ServiceError(ErrorKind.NOT_FOUND, f"model {name!r} has no version {version} "
+                               f"(loaded versions: {known})", field="version")
+        return versions[version]
+
+    @property
+    def ready(self) -> bool:
+        """A default model is loaded and verified (or, with no default, any model)."""
+        snapshot = self._snapshot
+        default = self.default_model
+        return bool(snapshot.get(default)) if default else bool(snapshot)
+
+    def loaded(self) -> dict[str, dict[int, LoadedVersion]]:
+        return self._snapshot
+
+    def describe_model(self, name: str) -> dict:
+        versions = self._snapshot.get(name)
+        if not versions:
+            known = ", ".join(sorted(self._snapshot)) or "none"
+            raise ServiceError(ErrorKind.NOT_FOUND, f"model {name!r} is not loaded (loaded "
+                               f"models: {known})", field="model")
+        return {"name": name, "latest_version": max(versions),
+                "is_default": name == self.default_model,
+                "versions": [versions[v].describe() for v in sorted(versions)]}
+
+    def describe(self) -> dict:
+        return {"default_model": self.default_model,
+                "models": [self.describe_model(n) for n in sorted(self._snapshot)]}

@@ -1,0 +1,387 @@
+"""REST transport (FastAPI): `/detect`, the model endpoints, health, metrics, and the
+Open Inference Protocol's REST routes under `/v2`. Routes only translate: parsing and
+validation are `contract` / `oip`, serving is `app.Service`."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+import zlib
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import Response
+from prometheus_client import CONTENT_TYPE_LATEST
+
+import vgiga
+from vgiga_service import oip
+from vgiga_service.app import Service, new_request_id, rejected_error
+from vgiga_service.contract import (
+    FIELDS,
+    TSDF_NBYTES,
+    check_request_id,
+    outcome_to_json,
+    parse_fields,
+    request_from_json,
+    request_from_raw,
+    request_json_schema,
+)
+from vgiga_service.errors import ErrorKind, ServiceError, invalid
+from vgiga_service.schemas import DetectResponse, ErrorBody
+
+RAW_TYPES = ("application/octet-stream", "application/x-npy")
+OIP_HEADER_LENGTH = "inference-header-content-length"
+_ERRORS = {s: {"model": ErrorBody} for s in (404, 413, 415, 422, 503, 504)}
+
+
+class _Metrics:
+    """ASGI middleware: in-flight gauge and requests by route template, status and model
+    version (the version a handler left in `request.state.model`)."""
+
+    def __init__(self, app: Any, service: Service) -> None:
+        self.app = app
+        self.metrics = service.metrics
+
+    async def __call__(self, scope: dict, receive: Any, send: Any) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        status = {"code": 500}
+
+        async def send_wrapper(message: dict) -> None:
+            if message["type"] == "http.response.start":
+                status["code"] = message["status"]
+            await send(message)
+
+        self.metrics.in_flight.inc()
+        try:
+            await self.app(scope, receive, send_wrapper)
+        finally:
+            self.metrics.in_flight.dec()
+            route = scope.get("route")
+            model = scope.get("state", {}).get("model")
+            self.metrics.count("http", getattr(route, "path", "unmatched"), status["code"],
+                               model.name if model else "", model.version if model else "")
+
+
+def _media_type(request: Request) -> str:
+    return request.headers.get("content-type", "").split(";")[0].strip().lower()
+
+
+async def read_body(request: Request, limit: int) -> bytes:
+    """The request body, gunzipped when Content-Encoding says so, at most `limit` bytes
+    before and after decompression (so a gzip bomb is refused, not inflated)."""
+    too_large = ServiceError(ErrorKind.TOO_LARGE, f"request body is larger than the limit of "
+                             f"{limit} bytes (VGIGA_MAX_BODY_BYTES)", field="body")
+    declared = request.headers.get("content-length")
+    if declared is not None and declared.isdigit() and int(declared) > limit:
+        raise too_large
+    chunks, size = [], 0
+    async for chunk in request.stream():
+        size += len(chunk)
+        if size > limit:
+            raise too_large
+        chunks.append(chunk)
+    body = b"".join(chunks)
+    encoding = request.headers.get("content-encoding", "identity").strip().lower()
+    if encoding == "gzip":
+        d = zlib.decompressobj(16 + zlib.MAX_WBITS)
+        try:
+            body = d.decompress(body, limit + 1)
+        except zlib.error as exc:
+            raise invalid("body", f"Content-Encoding is gzip but the body is not ({exc})") from None
+        if len(body) > limit or d.unconsumed_tail:
+            raise too_large
+        if not d.eof:
+            raise invalid("body", "the gzip stream is truncated")
+    elif encoding not in ("identity", ""):
+        raise ServiceError(ErrorKind.UNSUPPORTED_MEDIA_TYPE, f"Content-Encoding {encoding!r} "
+                           "is not supported (use gzip or none)", field="Content-Encoding")
+    return body
+
+
+def parse_timeout(value: str | None) -> float | None:
+    """X-Timeout-Ms (the client's deadline, relative, ms) to a time.monotonic() deadline."""
+    if value is None:
+        return None
+    try:
+        ms = float(value)
+    except ValueError:
+        ms = math.nan
+    if not (math.isfinite(ms) and ms > 0):
+        raise invalid("X-Timeout-Ms", f"must be a positive number of milliseconds, got {value!r}")
+    return time.monotonic() + ms / 1000.0
+
+
+def _json_response(body: Any, status: int = 200, headers: dict | None = None) -> Response:
+    return Response(json.dumps(body, separators=(",", ":")), status_code=status,
+                    headers=headers, media_type="application/json")
+
+
+def _detect_openapi() -> dict:
+    query = [{"name": name, "in": "query", "required": False,
+              "description": f"{spec.description} (raw bodies only)",
+              "schema": {"type": "string"}} for name, spec in FIELDS.items()]
+    headers = [{"name": "X-Timeout-Ms", "in": "header", "required": False,
+                "description": "client deadline in ms; 504 when it passes",
+                "schema": {"type": "number"}},
+               {"name": "X-Request-Id", "in": "header", "required": False,
+                "description": "echoed as request_id", "schema": {"type": "string"}}]
+    binary = {"schema": {"type": "string", "format": "binary"}}
+    return {"parameters": query + headers, "requestBody": {"required": True, "content": {
+        "application/json": {"schema": request_json_schema()},
+        "application/octet-stream": dict(binary, description=f"{TSDF_NBYTES} bytes: 40^3 "
+                                         "little-endian float32, C order"),
+        "application/x-npy": dict(binary, description="a .npy file of a (40, 40, 40) float32 "
+                                  "array (loaded without pickle)"),
+    }}}
+
+
+def create_app(service: Service) -> FastAPI:
+    app = FastAPI(
+        title="vgiga grasp detection",
+        version=vgiga.__version__,
+        description="TSDF in, ranked 6-DoF parallel-jaw grasps out (Variational GIGA). "
+                    "Frames, wire encoding and the error table: docs/api.md.",
+    )
+    limit = service.settings.max_body_bytes
+
+    def error_response(request: Request, err: ServiceError) -> Response:
+        headers = {}
+        if err.retry_after is not None:
+            headers["Retry-After"] = str(max(1, math.ceil(err.retry_after)))
+        if request.url.path.startswith("/v2"):
+            return _json_response({"error": err.message}, err.kind.http_status, headers)
+        rid = getattr(request.state, "request_id", None)
+        return _json_response({"error": err.to_json(), "request_id": rid},
+                              err.kind.http_status, headers)
+
+    @app.exception_handler(ServiceError)
+    async def _service_error(request: Request, err: ServiceError) -> Response:
+        return error_response(request, err)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation_error(request: Request, err: RequestValidationError) -> Response:
+        first = err.errors()[0]
+        where = ".".join(str(p) for p in first.get("loc", ())[1:]) or "request"
+        return error_response(request, invalid(where, first.get("msg", "invalid")))
+
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, err: Exception) -> Response:
+        return error_response(request, ServiceError(ErrorKind.INTERNAL,
+                                                    f"internal error: {type(err).__name__}"))
+
+    # --- detect ---------------------------------------------------------------------
+
+    @app.post("/detect", response_model=DetectResponse, responses=_ERRORS,
+              openapi_extra=_detect_openapi(), summary="Ranked grasps for one TSDF volume")
+    async def detect(request: Request) -> Response:
+        t0 = time.perf_counter()
+        rid = check_request_id(request.headers.get("x-request-id"), new_request_id)
+        request.state.request_id = rid
+        deadline = parse_timeout(request.headers.get("x-timeout-ms"))
+        body = await read_body(request, limit)
+        media = _media_type(request)
+        if media == "application/json":
+            if request.query_params:
+                name = next(iter(request.query_params))
+                raise invalid(name, "query parameters go with raw bodies; put fields in the "
+                              "JSON body")
+            try:
+                parsed = json.loads(body)
+            except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+                raise invalid("body", f"not valid JSON ({exc})") from None
+            req = request_from_json(parsed)
+        elif media in RAW_TYPES:
+            req = request_from_raw(body, media, dict(request.query_params))
+        else:
+            raise ServiceError(ErrorKind.UNSUPPORTED_MEDIA_TYPE, f"Content-Type {media!r} is "
+                               "not supported; use application/json, application/octet-stream "
+                               "or application/x-npy", field="Content-Type")
+        out = await service.detect(req, rid, deadline=deadline,
+                                   parse_ms=(time.perf_counter() - t0) * 1000.0, t_start=t0)
+        request.state.model = out.model
+        return _json_response(outcome_to_json(out), headers={"X-Request-Id": rid})
+
+    # --- models -----------------------------------------------------------------------
+
+    @app.get("/models", summary="Every model and its loaded versions")
+    async def models() -> Response:
+        return _json_response(service.repository.describe())
+
+    @app.get("/models/{name}", summary="One model", responses={404: {"model": ErrorBody}})
+    async def model(name: str) -> Response:
+        return _json_response(service.repository.describe_model(name))
+
+    @app.post("/models/{name}/reload", summary="Load, warm and verify new versions (control)",
+              responses={s: {"model": ErrorBody} for s in (401, 403, 404, 409)})
+    async def reload(name: str, request: Request) -> Response:
+        service.check_token(request.headers.get("authorization"))
+        info, changes = await service.reload(name)
+        body = {"model": info, "changes": [c.to_json() for c in changes]}
+        err = rejected_error(name, changes)
+        if err is not None:
+            body["error"] = err.to_json()
+            return _json_response(body, err.kind.http_status)
+        return _json_response(body)
+
+    # --- health and metrics -------------------------------------------------------------
+
+    @app.get("/healthz", summary="Liveness")
+    async def healthz() -> Response:
+        return _json_response({"status": "live"})
+
+    @app.get("/readyz", summary="Readiness: a model is loaded, warmed and verified")
+    async def readyz() -> Response:
+        if service.ready:
+            return _json_response({"status": "ready",
+                                   "default_model": service.repository.default_model})
+        reason = "draining" if service.draining else "no verified default model loaded"
+        return _json_response({"status": "not ready", "reason": reason}, 503)
+
+    @app.get("/metrics", summary="Prometheus metrics")
+    async def metrics() -> Response:
+        service.metrics.queue_depth.set(service.engine.pending)
+        return Response(service.metrics.render(), media_type=CONTENT_TYPE_LATEST)
+
+    _add_oip_routes(app, service, limit)
+    app.add_middleware(_Metrics, service=service)
+    return app
+
+
+def _add_oip_routes(app: FastAPI, service: Service, limit: int) -> None:
+    """The Open Inference Protocol v2 REST routes (health, metadata, infer)."""
+
+    @app.get("/v2/health/live", tags=["OIP v2"])
+    async def live() -> Response:
+        return _json_response({"live": True})
+
+    @app.get("/v2/health/ready", tags=["OIP v2"])
+    async def ready() -> Response:
+        return _json_response({"ready": service.ready}, 200 if service.ready else 503)
+
+    @app.get("/v2", tags=["OIP v2"])
+    async def server_metadata() -> Response:
+        return _json_response(oip.server_metadata())
+
+    def metadata(name: str, version: str | None) -> dict:
+        entry = service.repository.resolve(name, _version(version))
+        versions = sorted(service.repository.loaded()[name])
+        return oip.model_metadata(name, versions, bool(entry.model.predicts_width))
+
+    @app.get("/v2/models/{name}", tags=["OIP v2"])
+    async def model_metadata(name: str) -> Response:
+        return _json_response(metadata(name, None))
+
+    @app.get("/v2/models/{name}/versions/{version}", tags=["OIP v2"])
+    async def model_version_metadata(name: str, version: str) -> Response:
+        return _json_response(metadata(name, version))
+
+    def model_ready(name: str, version: str | None) -> Response:
+        try:
+            service.repository.resolve(name, _version(version))
+        except ServiceError:
+            return _json_response({"name": name, "ready": False}, 503)
+        return _json_response({"name": name, "ready": not service.draining})
+
+    @app.get("/v2/models/{name}/ready", tags=["OIP v2"])
+    async def ready_latest(name: str) -> Response:
+        return model_ready(name, None)
+
+    @app.get("/v2/models/{name}/versions/{version}/ready", tags=["OIP v2"])
+    async def ready_version(name: str, version: str) -> Response:
+        return model_ready(name, version)
+
+    async def infer(request: Request, name: str, version: str | None) -> Response:
+        t0 = time.perf_counter()
+        deadline = parse_timeout(request.headers.get("x-timeout-ms"))
+        body = await read_body(request, limit)
+        header_len = request.headers.get(OIP_HEADER_LENGTH)
+        if header_len is not None:
+            if not header_len.isdigit() or int(header_len) > len(body):
+                raise invalid("Inference-Header-Content-Length", f"must be an integer no larger "
+                              f"than the body ({len(body)} bytes), got {header_len!r}")
+            head, binary = body[:int(header_len)], body[int(header_len):]
+        else:
+            head, binary = body, b""
+        try:
+            doc = json.loads(head)
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise invalid("body", f"the inference header is not valid JSON ({exc})") from None
+        if not isinstance(doc, dict):
+            raise invalid("body", "the inference header must be a JSON object")
+        rid = check_request_id(doc.get("id") or request.headers.get("x-request-id"),
+                               new_request_id)
+        request.state.request_id = rid
+        tensors, offset = [], 0
+        inputs = doc.get("inputs")
+        if not isinstance(inputs, list):
+            raise invalid("inputs", "must be a list of tensors")
+        for i, t in enumerate(inputs):
+            if not isinstance(t, dict) or not isinstance(t.get("name"), str):
+                raise invalid(f"inputs[{i}]", "must be an object with name, datatype, shape")
+            tname, dtype, shape = t["name"], t.get("datatype"), t.get("shape")
+            if not isinstance(shape, list):
+                raise invalid(f"inputs[{tname}].shape", "must be a list of integers")
+            size = (t.get("parameters") or {}).get("binary_data_size")
+            if size is not None:
+                if not isinstance(size, int) or size < 0 or offset + size > len(binary):
+                    raise invalid(f"inputs[{tname}].parameters.binary_data_size",
+                                  f"{size!r} does not fit the {len(binary) - offset} binary "
+                                  "bytes left in the body")
+                tensors.append(oip.tensor_from_bytes(tname, dtype, shape,
+                                                     binary[offset:offset + size]))
+                offset += size
+            else:
+                tensors.append(oip.tensor_from_list(tname, dtype, shape, t.get("data")))
+        if offset != len(binary):
+            raise invalid("body", f"{len(binary) - offset} binary bytes follow the inputs")
+        params = oip.params_from_json(doc.get("parameters"))
+        req = oip.request_from_tensors(tensors, params, name, version)
+        out = await service.detect(req, rid, deadline=deadline,
+                                   parse_ms=(time.perf_counter() - t0) * 1000.0, t_start=t0)
+        request.state.model = out.model
+        requested = doc.get("outputs") or []
+        names = [o.get("name") for o in requested if isinstance(o, dict)]
+        outputs = oip.select_outputs(oip.output_tensors(out),
+                                     names)
+        binary_out = params.get("binary_data_output") == "true" or any(
+            (o.get("parameters") or {}).get("binary_data") for o in requested
+            if isinstance(o, dict))
+        return _infer_response(out, outputs, binary_out, rid)
+
+    @app.post("/v2/models/{name}/infer", tags=["OIP v2"])
+    async def infer_latest(name: str, request: Request) -> Response:
+        return await infer(request, name, None)
+
+    @app.post("/v2/models/{name}/versions/{version}/infer", tags=["OIP v2"])
+    async def infer_version(name: str, version: str, request: Request) -> Response:
+        return await infer(request, name, version)
+
+
+def _version(text: str | None) -> int | None:
+    if text is None or text == "":
+        return None
+    return parse_fields({"version": text}, from_text=True)["version"]
+
+
+def _infer_response(out: Any, outputs: list[oip.OipTensor], binary: bool, rid: str) -> Response:
+    head: dict[str, Any] = {"model_name": out.model.name, "model_version": str(out.model.version),
+                            "id": rid, "parameters": oip.response_parameters(out), "outputs": []}
+    blobs = []
+    for t in outputs:
+        entry: dict[str, Any] = {"name": t.name, "datatype": t.datatype, "shape": t.shape}
+        if binary:
+            data = t.array.tobytes()
+            entry["parameters"] = {"binary_data_size": len(data)}
+            blobs.append(data)
+        else:
+            entry["data"] = t.array.tolist()
+        head["outputs"].append(entry)
+    text = json.dumps(head, separators=(",", ":")).encode()
+    if not binary:
+        return Response(text, media_type="application/json")
+    return Response(text + b"".join(blobs), media_type="application/octet-stream",
+                    headers={"Inference-Header-Content-Length": str(len(text))})

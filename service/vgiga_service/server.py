@@ -1,0 +1,113 @@
+"""One process, both transports: the HTTP server (uvicorn) and the gRPC server share one
+event loop and one `Service`.
+
+Signals: SIGTERM / SIGINT drain (readiness and gRPC health turn NOT_SERVING, new detect
+requests get 503 / UNAVAILABLE, requests in flight finish, then the process exits);
+SIGHUP rescans the whole model repository (like POST /models/{name}/reload for every
+model).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import signal
+import sys
+from collections.abc import Iterator
+
+import uvicorn
+
+from vgiga_service.app import Service
+from vgiga_service.grpc_server import build_grpc_server, set_health
+from vgiga_service.rest import create_app
+from vgiga_service.settings import Settings
+
+log = logging.getLogger("vgiga.service")
+
+
+class _HttpServer(uvicorn.Server):
+    """uvicorn without its own signal handlers: this process drains both transports in
+    order on SIGTERM, so uvicorn must not exit (or re-raise the signal) on its own."""
+
+    @contextlib.contextmanager
+    def capture_signals(self) -> Iterator[None]:
+        yield
+
+
+def _bound_port(server: uvicorn.Server) -> int:
+    for s in server.servers:
+        for sock in s.sockets:
+            return int(sock.getsockname()[1])
+    raise RuntimeError("the HTTP server has no listening socket")
+
+
+async def serve(settings: Settings) -> int:
+    """Run until SIGTERM / SIGINT; returns the exit status."""
+    service = Service(settings)
+    try:
+        changes = await asyncio.to_thread(service.start)
+    except ValueError as exc:
+        log.error("%s", exc)
+        return 2
+    for c in changes:
+        log.info("model %s version %d: %s %s", c.name, c.version, c.status, c.reason)
+    if not service.ready:
+        log.warning("no verified default model is loaded: /readyz answers 503 until a reload "
+                    "succeeds")
+
+    http = _HttpServer(uvicorn.Config(
+        create_app(service), host=settings.host, port=settings.http_port,
+        log_level=settings.log_level, access_log=False, lifespan="off",
+        timeout_graceful_shutdown=int(max(1, settings.drain_timeout_s))))
+    http_task = asyncio.create_task(http.serve())
+    while not http.started:
+        if http_task.done():
+            await http_task
+            log.error("the HTTP server did not start on %s:%d", settings.host,
+                      settings.http_port)
+            return 1
+        await asyncio.sleep(0.01)
+    grpc_server = None
+    grpc_port = 0
+    if settings.grpc_port >= 0:
+        grpc_server, grpc_port, health = await build_grpc_server(service, settings.host,
+                                                                 settings.grpc_port)
+        await set_health(health, service.ready)
+
+    loop = asyncio.get_running_loop()
+    stop = asyncio.Event()
+
+    async def reload_all() -> None:
+        log.info("SIGHUP: rescanning %s", settings.models)
+        for c in await asyncio.to_thread(service.reload_all):
+            if c.status != "unchanged":
+                log.info("model %s version %d: %s %s", c.name, c.version, c.status, c.reason)
+        if grpc_server is not None:
+            await set_health(health, service.ready)
+
+    loop.add_signal_handler(signal.SIGTERM, stop.set)
+    loop.add_signal_handler(signal.SIGINT, stop.set)
+    loop.add_signal_handler(signal.SIGHUP, lambda: loop.create_task(reload_all()))
+    # One machine-readable line, so scripts and tests that asked for port 0 learn the ports.
+    print(json.dumps({"event": "listening", "http_port": _bound_port(http),
+                      "grpc_port": grpc_port, "ready": service.ready}), flush=True)
+
+    await stop.wait()
+    log.info("draining: finishing requests in flight (at most %.0f s)", settings.drain_timeout_s)
+    service.draining = True
+    if grpc_server is not None:
+        await set_health(health, False)
+        await grpc_server.stop(grace=settings.drain_timeout_s)
+    http.should_exit = True
+    await http_task
+    await asyncio.to_thread(service.engine.stop, settings.drain_timeout_s)
+    log.info("stopped")
+    return 0
+
+
+def run(settings: Settings) -> int:
+    logging.basicConfig(level=settings.log_level.upper(), stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    return asyncio.run(serve(settings))

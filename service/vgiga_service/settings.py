@@ -1,0 +1,52 @@
+"""Server settings: command-line flags, else `VGIGA_*` environment variables, else defaults."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+
+@dataclass(frozen=True)
+class Settings:
+    models: Path = Path("models")  # VGIGA_MODELS: the model repository
+    host: str = "0.0.0.0"  # VGIGA_HOST
+    http_port: int = 8000  # VGIGA_HTTP_PORT
+    grpc_port: int = 50051  # VGIGA_GRPC_PORT (0 = no gRPC server)
+    default_model: str | None = None  # VGIGA_DEFAULT_MODEL
+    control_token: str | None = None  # VGIGA_CONTROL_TOKEN: enables the control endpoints
+    workers: int = 1  # VGIGA_WORKERS: inference threads
+    max_batch: int = 8  # VGIGA_MAX_BATCH: requests per encoder pass
+    batch_delay_ms: float = 0.0  # VGIGA_BATCH_DELAY_MS: wait for a fuller batch
+    max_queue: int = 64  # VGIGA_MAX_QUEUE: queued requests before 503 / UNAVAILABLE
+    max_body_bytes: int = 2 * 1024 * 1024  # VGIGA_MAX_BODY_BYTES (also gRPC message cap)
+    drain_timeout_s: float = 30.0  # VGIGA_DRAIN_TIMEOUT_S: SIGTERM waits this long at most
+    grpc_max_connection_age_s: float = 300.0  # VGIGA_GRPC_MAX_CONNECTION_AGE_S
+    torch_threads: int = 0  # VGIGA_TORCH_THREADS: 0 = torch's default
+    log_level: str = "info"  # VGIGA_LOG_LEVEL
+
+    @classmethod
+    def from_env(cls, environ: dict[str, str] | None = None, **overrides: object) -> Settings:
+        """Environment variables VGIGA_<FIELD>, then non-None `overrides` (flags) on top."""
+        env = os.environ if environ is None else environ
+        values: dict[str, object] = {}
+        for f in fields(cls):
+            raw = env.get(f"VGIGA_{f.name.upper()}")
+            if raw is not None and raw != "":
+                values[f.name] = _convert(f.name, f.type, raw)
+        values.update({k: v for k, v in overrides.items() if v is not None})
+        if "models" in values:
+            values["models"] = Path(values["models"])  # type: ignore[arg-type]
+        return cls(**values)  # type: ignore[arg-type]
+
+
+def _convert(name: str, type_name: object, raw: str) -> object:
+    kind = str(type_name)
+    try:
+        if kind.startswith("int"):
+            return int(raw)
+        if kind.startswith("float"):
+            return float(raw)
+    except ValueError:
+        raise ValueError(f"VGIGA_{name.upper()}={raw!r} is not a {kind.split()[0]}") from None
+    return raw
