@@ -45,14 +45,17 @@ def projection_matrix(intr: CameraIntrinsic, near: float = NEAR, far: float = FA
     """OpenGL projection (column-major 16 floats) equivalent to the pinhole `intr`.
 
     A perspective matrix written with the intrinsics, followed by an orthographic map of
-    [0, W] x [H, 0] x [near, far] to clip space (so image row 0 is the top)."""
+    the image window x [near, far] to clip space (image row 0 is the top)."""
     persp = np.array([
         [intr.fx, 0.0, -intr.cx, 0.0],
         [0.0, intr.fy, -intr.cy, 0.0],
         [0.0, 0.0, near + far, near * far],
         [0.0, 0.0, -1.0, 0.0],
     ])
-    left, right, bottom, top = 0.0, float(intr.width), float(intr.height), 0.0
+    # TinyRenderer samples image row r at pinhole row coordinate r + 1 (columns at c):
+    # shifting the ortho window by one row makes pixel (r, c) the ray through
+    # ((c - cx) / fx, (r - cy) / fy, 1), the convention Open3D fuses with.
+    left, right, bottom, top = 0.0, float(intr.width), float(intr.height) - 1.0, -1.0
     ortho = np.array([
         [2 / (right - left), 0, 0, -(right + left) / (right - left)],
         [0, 2 / (top - bottom), 0, -(top + bottom) / (top - bottom)],
