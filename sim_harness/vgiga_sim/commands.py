@@ -34,3 +34,34 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "(VGN's N views on a circle)")
     p.add_argument("--from-spec", default=None, metavar="SCENE_JSON",
                    help="rebuild this scene spec instead of generating one")
+
+
+    # Data generation (datagen_runner.py, datagen_clean.py).
+    p = add_command(
+        sub, "generate", handler="vgiga_sim.datagen_runner:generate_command", extra="sim",
+        help="make a self-supervised grasp dataset (every yaw of every grasp point labelled)",
+        description="Make pile or packed scenes, sample grasp points on their 6-view point "
+                    "cloud, try 6 distinct yaws at each with the simulated hand and write "
+                    "OUT/scenes/*.npz (+ spec .json) and OUT/manifest.json in the format of "
+                    "docs/dataset_format.md. Same command, same dataset, whatever --workers.",
+    )
+    p.add_argument("--scene", default="pile", help="scene kind: pile or packed")
+    p.add_argument("--objects", default=None,
+                   help="object set name or a folder of .urdf/.obj files (default: the "
+                        "scene kind's train set)")
+    p.add_argument("--grasps", type=int, required=True,
+                   help="grasp points to label in all (rounded up to whole scenes)")
+    p.add_argument("--grasps-per-scene", type=int, default=120, help="grasp points per scene")
+    p.add_argument("--workers", type=int, default=1, help="worker processes (or Ray actors)")
+    p.add_argument("--out", required=True, help="dataset folder")
+    p.add_argument("--noise", default="dex",
+                   help="depth noise of the stored side-view TSDF: dex, trans, norm or none")
+    p.add_argument("--seed", type=int, default=0, help="master seed of every scene")
+    p.add_argument("--occ-points", type=int, default=20000,
+                   help="occupancy samples stored per scene")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the dataset in --out: skip finished scenes, redo the rest")
+    p.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="spread scenes over the Ray cluster at ADDRESS ('auto' for the "
+                        "running one, 'local' for a private local instance); needs [ray]")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")

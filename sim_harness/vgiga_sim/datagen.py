@@ -47,8 +47,9 @@ OBJECT_COUNT_LAMBDA = 4  # object count = Poisson(4) + 1 (facts §3.1)
 NORMAL_Z_MIN = -0.1  # grasp points on surfaces facing down are skipped (facts §3.2)
 # Palm offset along the normal: 5 mm inside to 5.5 cm outside the surface (facts §3.2).
 DEPTH_RANGE = (-0.1 * grid.FINGER_DEPTH, 1.1 * grid.FINGER_DEPTH)
-# A scene whose cropped cloud is empty (everything fell off) is redrawn from the next
-# attempt's seed; after this many the scene index is reported as impossible.
+# A scene whose cropped cloud is empty (everything fell off), or that drew an object
+# whose mesh cannot be labelled (pybullet_data's random_urdfs/168 has NaN vertices), is
+# redrawn from the next attempt's seed; after this many the scene index is reported.
 MAX_SCENE_ATTEMPTS = 20
 NOISE_KINDS = ("none", *noise.NOISE_MODELS)
 
@@ -259,6 +260,15 @@ def _yaw_quats(base_quats: np.ndarray, k: np.ndarray) -> np.ndarray:
     return rot.as_quat()
 
 
+def _has_broken_mesh(world: World) -> bool:
+    for mesh in object_meshes(world):
+        try:
+            occupancy.check_mesh(mesh.mesh_file)
+        except occupancy.MeshError:
+            return True
+    return False
+
+
 @dataclass
 class SceneResult:
     """One finished scene: its spec, its record (np.savez_compressed bytes), label counts
@@ -279,20 +289,9 @@ class SceneMaker:
     def __init__(self, config: GenerateConfig) -> None:
         self.config = config.resolved()
         self.world = World()
-        self.intrinsic = camera.CameraIntrinsic()
 
     def close(self) -> None:
         self.world.close()
-
-    def _render_fuse(self, views: list[Transform], resolution: int,
-                     rng: np.random.Generator | None) -> tsdf.TSDFVolume:
-        volume = tsdf.TSDFVolume(resolution=resolution)
-        for extrinsic in views:
-            depth, _ = camera.render(self.world.client, self.intrinsic, extrinsic)
-            if rng is not None:
-                depth = noise.apply_noise(depth, self.config.noise, rng)
-            volume.integrate(depth, self.intrinsic, extrinsic)
-        return volume
 
     def make(self, index: int) -> SceneResult:
         """Make the record of scene `index` (deterministic in config and index)."""
@@ -305,12 +304,14 @@ class SceneMaker:
             count = int(seeds.count.poisson(OBJECT_COUNT_LAMBDA)) + 1
             spec = generate_scene(self.world, cfg.scene_kind, count, seeds.world_seed,
                                   cfg.object_set)
-            if not spec.objects:
+            if not spec.objects or _has_broken_mesh(self.world):
                 continue
             t_built = time.perf_counter()
             scene = prepare_scene(self.world)  # parks the hand out of every view
             views = camera.datagen_views(seeds.views, cfg.sampling_views)
-            cloud = self._render_fuse(views, tsdf.CLOUD_RESOLUTION, None).get_cloud()
+            volumes, _ = tsdf.observe(self.world.client, views,
+                                      resolutions=(tsdf.CLOUD_RESOLUTION,))
+            cloud = volumes[0].get_cloud()
             if len(cloud) and (cloud.normals[:, 2] > NORMAL_Z_MIN).any():
                 break
             scene.release()
@@ -318,7 +319,8 @@ class SceneMaker:
             raise SceneGenerationError(
                 f"scene {index}: {MAX_SCENE_ATTEMPTS} attempts all left an empty scene")
         side = camera.eval_side_view()
-        side_tsdf = self._render_fuse([side], grid.RESOLUTION, seeds.noise).get_grid()
+        volumes, _ = tsdf.observe(self.world.client, [side], noise=cfg.noise, rng=seeds.noise)
+        side_tsdf = volumes[0].get_grid()
         t_rendered = time.perf_counter()
 
         occ_points, occ_labels = occupancy.sample_occupancy(
