@@ -98,7 +98,10 @@ class World:
             self.rng = np.random.default_rng(self.seed)
         c = self._client
         c.resetSimulation()
-        c.setPhysicsEngineParameter(fixedTimeStep=DT, numSolverIterations=SOLVER_ITERATIONS)
+        # Sorted overlapping pairs: without them a trial replayed from a restored state
+        # can differ from the first run (pair order changes the solver's result).
+        c.setPhysicsEngineParameter(fixedTimeStep=DT, numSolverIterations=SOLVER_ITERATIONS,
+                                     deterministicOverlappingPairs=1)
         c.setGravity(*GRAVITY)
         self.sim_time = 0.0
         self.objects = {}
