@@ -65,3 +65,38 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="spread scenes over the Ray cluster at ADDRESS ('auto' for the "
                         "running one, 'local' for a private local instance); needs [ray]")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p = add_command(
+        sub, "balance", handler="vgiga_sim.datagen_clean:balance_command", extra="sim",
+        help="clean and balance a generated dataset (writes selections, deletes nothing)",
+        description="GIGA's cleaning and balancing as selections: DATASET/splits/clean.json "
+                    "(grasp points with x, y, z in [0.02, 0.28] m) and splits/balanced.json "
+                    "(as many negatives as positives, seeded). Scene files are not touched.",
+    )
+    p.add_argument("dataset", help="dataset folder written by vgiga generate")
+    p.add_argument("--seed", type=int, default=0, help="seed of the balancing draw")
+
+    # Clutter-removal benchmark and diversity measurement (evaluate_cli.py).
+    from vgiga_sim import evaluate_cli
+
+    p = add_command(
+        sub, "evaluate", handler="vgiga_sim.evaluate_cli:evaluate_command", extra="sim",
+        help="clutter-removal benchmark (GSR, DR) of one or more models on a running server",
+        description="GIGA's clutter-removal protocol against a server, through the client: "
+                    "per round 5 objects from a seed of (seed, round), identical for every "
+                    "--model; single noisy side view; the top grasp executed; a round ends "
+                    "after 2 failures in a row or when no grasp comes back. Writes "
+                    "OUT/rounds/<model>/<seed>-<round>.json (rerun = resume), grasps.jsonl, "
+                    "rounds.csv, summary.json (GSR/DR mean ± std over seeds), table.md, "
+                    "report.md and PNGs.",
+    )
+    evaluate_cli.add_evaluate_arguments(p)
+    p = add_command(
+        sub, "diversity", handler="vgiga_sim.evaluate_cli:diversity_command", extra="sim",
+        help="grasp diversity of models against dense simulated ground truth",
+        description="On fixed test scenes, build ground-truth successful grasps by dense "
+                    "sampling in the simulator, then report per model the coverage (2 cm, "
+                    "30°, flip-symmetric), precision@k (simulated), distinct grasps after "
+                    "pose NMS (3 cm, 30°), rotation spread at a centre, a success-coverage "
+                    "curve and a temperature sweep. Writes OUT/diversity.json and report.md.",
+    )
+    evaluate_cli.add_diversity_arguments(p)

@@ -183,10 +183,11 @@ class Dataset:
         }
         old = self.root / MANIFEST
         if old.is_file():
-            # `vgiga balance` marks these; a later generate keeps its marks.
+            # `vgiga balance` marks these; they stay true while no scene was added since.
             prev = json.loads(old.read_text())
-            manifest["cleaned"] = prev.get("cleaned", False)
-            manifest["balanced"] = prev.get("balanced", False)
+            if prev.get("splits", {}).get("scenes") == c["scenes"]:
+                manifest.update(cleaned=prev.get("cleaned", False),
+                                balanced=prev.get("balanced", False), splits=prev["splits"])
         write_atomic(old, (json.dumps(manifest, indent=2) + "\n").encode())
 
 

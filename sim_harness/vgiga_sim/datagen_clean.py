@@ -1,0 +1,103 @@
+"""`vgiga balance`: GIGA's cleaning and balancing (facts §3.5) as selections, never as
+deletions: the scene files stay whole, and `DATASET/splits/clean.json` and
+`DATASET/splits/balanced.json` list the (scene_id, grasp index) pairs that training may
+select (`docs/dataset_format.md`).
+
+- clean: grasp points whose centre has x, y and z in [0.02, 0.28] m (world frame);
+- balanced: every clean point of the rarer single label and an equal number of the
+  other, drawn without replacement by a seeded RNG (GIGA's is unseeded, facts §10.15;
+  GIGA assumes negatives outnumber positives, here whichever label is rarer is kept).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vgiga_sim.datagen_runner import MANIFEST, SCENES, DatasetError, dataset_lock, write_atomic
+
+CLEAN_LOWER = 0.02  # m
+CLEAN_UPPER = 0.28  # m
+SPLITS = "splits"
+
+
+def _write_json(path: Path, obj: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(path, (json.dumps(obj, separators=(",", ":")) + "\n").encode())
+
+
+def select(root: Path, seed: int = 0) -> dict[str, dict[str, int]]:
+    """Write the clean and balanced selections of the dataset in `root`, mark the
+    manifest, and return their counts {"clean": {...}, "balanced": {...}}."""
+    manifest_path = root / MANIFEST
+    if not manifest_path.is_file():
+        raise DatasetError(f"{root} has no {MANIFEST}: not a vgiga dataset")
+    ids: list[str] = []
+    grasp: list[np.ndarray] = []
+    labels: list[np.ndarray] = []
+    keep: list[np.ndarray] = []
+    for path in sorted((root / SCENES).glob("*.npz")):
+        with np.load(path) as d:
+            pos = d["grasp_pos"].astype(np.float64)
+            inside = np.all((pos >= CLEAN_LOWER) & (pos <= CLEAN_UPPER), axis=1)
+            ids.append(path.stem)
+            grasp.append(np.flatnonzero(inside))
+            labels.append(d["label"][inside].astype(bool))
+            keep.append(inside)
+    scene_of = np.concatenate([np.full(len(g), i) for i, g in enumerate(grasp)]) \
+        if grasp else np.zeros(0, dtype=int)
+    index = np.concatenate(grasp) if grasp else np.zeros(0, dtype=int)
+    label = np.concatenate(labels) if labels else np.zeros(0, dtype=bool)
+
+    def pairs(mask: np.ndarray) -> list[list[Any]]:
+        return [[ids[s], int(g)] for s, g in zip(scene_of[mask], index[mask], strict=True)]
+
+    pos, neg = np.flatnonzero(label), np.flatnonzero(~label)
+    rare, common = (pos, neg) if len(pos) <= len(neg) else (neg, pos)
+    rng = np.random.default_rng(seed)
+    chosen = np.zeros(len(label), dtype=bool)
+    chosen[rare] = True
+    chosen[rng.choice(common, size=len(rare), replace=False)] = True
+    total = sum(len(k) for k in keep)
+    counts = {
+        "clean": {"grasp_points": len(label), "positives": int(label.sum()),
+                  "negatives": int((~label).sum()), "dropped": int(total - len(label))},
+        "balanced": {"grasp_points": int(chosen.sum()), "positives": int(label[chosen].sum()),
+                     "negatives": int((~label[chosen]).sum()), "seed": seed},
+    }
+    bounds = {"lower_m": CLEAN_LOWER, "upper_m": CLEAN_UPPER}
+    _write_json(root / SPLITS / "clean.json", {
+        "format": "vgiga-selection", "selection": "clean", **bounds, **counts["clean"],
+        "grasps": pairs(np.ones(len(label), dtype=bool))})
+    _write_json(root / SPLITS / "balanced.json", {
+        "format": "vgiga-selection", "selection": "balanced", **bounds,
+        **counts["balanced"], "grasps": pairs(chosen)})
+    manifest = json.loads(manifest_path.read_text())
+    manifest.update(cleaned=True, balanced=True, splits={**counts, "scenes": len(ids)})
+    write_atomic(manifest_path, (json.dumps(manifest, indent=2) + "\n").encode())
+    return counts
+
+
+def balance_command(args: argparse.Namespace) -> int:
+    """Handler of `vgiga balance`."""
+    root = Path(args.dataset)
+    if not (root / MANIFEST).is_file():
+        print(f"error: {root} has no {MANIFEST}: not a vgiga dataset", file=sys.stderr)
+        return 2
+    try:
+        with dataset_lock(root):
+            counts = select(root, args.seed)
+    except DatasetError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    c, b = counts["clean"], counts["balanced"]
+    print(f"{root}/{SPLITS}/clean.json: {c['grasp_points']} grasp points ({c['positives']} "
+          f"positive, {c['dropped']} dropped outside [{CLEAN_LOWER}, {CLEAN_UPPER}] m); "
+          f"balanced.json: {b['grasp_points']} ({b['positives']} positive, "
+          f"{b['negatives']} negative)")
+    return 0
