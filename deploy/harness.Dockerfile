@@ -27,7 +27,7 @@ RUN apt-get update \
     && rm -rf /var/lib/apt/lists/*
 RUN useradd --system --uid 10001 --user-group --create-home --home-dir /home/vgiga vgiga
 COPY --from=build /opt/venv /opt/venv
-COPY deploy/probe.py /opt/vgiga/deploy/probe.py
+COPY deploy/probe.py /opt/vgiga/deploy/
 # HOME and MPLCONFIGDIR in /tmp: compose runs this image as the host user's uid (so that
 # reports in a bind mount belong to them), which has no home directory in the image.
 ENV PATH=/opt/venv/bin:$PATH \

@@ -34,7 +34,7 @@ RUN pip install ".[service]"
 FROM ${PYTHON_IMAGE}
 RUN useradd --system --uid 10001 --user-group --create-home --home-dir /home/vgiga vgiga
 COPY --from=build /opt/venv /opt/venv
-COPY deploy/probe.py /opt/vgiga/deploy/probe.py
+COPY deploy/probe.py deploy/reload.py /opt/vgiga/deploy/
 ENV PATH=/opt/venv/bin:$PATH \
     PYTHONUNBUFFERED=1 \
     VGIGA_MODELS=/models \
