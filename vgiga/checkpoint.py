@@ -1,0 +1,330 @@
+"""Checkpoints and the model-repository layout (DESIGN.md, 'Model repository').
+
+A model version directory `models/<name>/<version>/` holds:
+
+- `model.safetensors`: the weights (float32); never a pickle, and loading refuses a
+  directory that contains pickle-format files;
+- `config.json`: {"format": "vgiga-model", "format_version": 1, "model": <registry
+  name>, "model_config": ModelConfig, "inference": InferenceConfig}; unknown keys fail;
+- `model_card.json` / `model_card.md`: training data manifest, metrics, the sha256 of
+  `model.safetensors`, departures from the paper.
+
+`load_model_version` returns a `ModelVersion` whose `detect` / `detect_batch` are the
+inference pipeline of `vgiga.inference`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+
+import vgiga
+from vgiga.config import ConfigError, InferenceConfig, ModelConfig, from_dict, to_dict
+from vgiga.grasps import DetectParams, DetectResult, TsdfVolume
+from vgiga.inference import Detector
+from vgiga.models import GraspModel, UnknownModelError, build_model, default_config, model_class
+
+FORMAT = "vgiga-model"
+FORMAT_VERSION = 1
+WEIGHTS = "model.safetensors"
+CONFIG = "config.json"
+CARD_JSON = "model_card.json"
+CARD_MD = "model_card.md"
+PICKLE_SUFFIXES = {".pt", ".pth", ".pkl", ".pickle", ".ckpt", ".bin", ".joblib"}
+
+
+class CheckpointError(RuntimeError):
+    """A model version directory cannot be loaded or does not behave; `reason` says why."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class CheckpointConfig:
+    """What `config.json` holds (besides the format tag)."""
+
+    model: ModelConfig
+    inference: InferenceConfig = field(default_factory=InferenceConfig)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"format": FORMAT, "format_version": FORMAT_VERSION, "model": self.model.name,
+                "model_config": to_dict(self.model), "inference": to_dict(self.inference)}
+
+    @classmethod
+    def from_json(cls, data: Any) -> CheckpointConfig:
+        if not isinstance(data, dict):
+            raise ConfigError("config.json: expected a JSON object")
+        known = {"format", "format_version", "model", "model_config", "inference"}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"config.json: unknown key(s) {unknown}; known: {sorted(known)}")
+        if data.get("format") != FORMAT or data.get("format_version") != FORMAT_VERSION:
+            raise ConfigError(f"config.json: format must be {FORMAT!r} version {FORMAT_VERSION},"
+                              f" got {data.get('format')!r} {data.get('format_version')!r}")
+        name = data.get("model")
+        model_class(str(name))  # unknown model name -> UnknownModelError with the known list
+        mcfg = from_dict(ModelConfig, data.get("model_config", {}))
+        if mcfg.name != name:
+            raise ConfigError(f"config.json: model {name!r} but model_config.name {mcfg.name!r}")
+        return cls(mcfg, from_dict(InferenceConfig, data.get("inference", {})))
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def count_parameters(model: torch.nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())
+
+
+def _state_tensors(model: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v.detach().to("cpu", torch.float32).contiguous()
+            for k, v in model.state_dict().items()}
+
+
+def render_card_md(card: dict[str, Any]) -> str:
+    """Human-readable model card from the card dict."""
+    lines = [f"# Model card: {card.get('name', '?')} version {card.get('version', '?')}", ""]
+    lines += [f"- registry model: `{card.get('model')}`",
+              f"- sha256 of model.safetensors: `{card.get('sha256')}`",
+              f"- parameters: {card.get('parameters')}",
+              f"- predicts width: {card.get('predicts_width')}",
+              f"- stochastic: {card.get('stochastic')}",
+              f"- code version: {card.get('code_version')}", ""]
+    if card.get("departures_from_paper"):
+        lines += ["## Departures from the paper / GIGA", ""]
+        lines += [f"- {d}" for d in card["departures_from_paper"]] + [""]
+    if card.get("val_acc_definition"):
+        lines += ["## Validation accuracy", "", str(card["val_acc_definition"]), ""]
+    if card.get("metrics"):
+        lines += ["## Metrics", "", "```json", json.dumps(card["metrics"], indent=2), "```", ""]
+    if card.get("training_data"):
+        lines += ["## Training data", "", "```json",
+                  json.dumps(card["training_data"], indent=2), "```", ""]
+    if card.get("notes"):
+        lines += ["## Notes", ""] + [f"- {n}" for n in card["notes"]] + [""]
+    return "\n".join(lines)
+
+
+def export_model(model: GraspModel, config: CheckpointConfig, out_dir: Path,
+                 card: dict[str, Any] | None = None,
+                 extra_writer: Callable[[Path], None] | None = None) -> Path:
+    """Write a model version directory at `out_dir` (atomically: a temporary sibling
+    directory renamed into place; an existing `out_dir` is replaced). `card` entries are
+    added to the model card; `extra_writer(tmp_dir)` may add files (the trainer's resume
+    state). Returns out_dir."""
+    out_dir = Path(out_dir)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    try:
+        save_file(_state_tensors(model), str(tmp / WEIGHTS),
+                  metadata={"format": FORMAT, "model": config.model.name})
+        digest = sha256_file(tmp / WEIGHTS)
+        (tmp / CONFIG).write_text(json.dumps(config.to_json(), indent=2) + "\n")
+        cls = type(model)
+        full = {
+            "name": out_dir.parent.name, "version": out_dir.name, "model": config.model.name,
+            "sha256": digest, "parameters": count_parameters(model),
+            "predicts_width": config.model.predict_width, "stochastic": cls.stochastic,
+            "code_version": vgiga.__version__,
+            "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "departures_from_paper": list(cls.departures),
+            "val_acc_definition": cls.val_acc_definition,
+        }
+        full.update(card or {})
+        full["sha256"] = digest
+        (tmp / CARD_JSON).write_text(json.dumps(full, indent=2) + "\n")
+        (tmp / CARD_MD).write_text(render_card_md(full))
+        if extra_writer is not None:
+            extra_writer(tmp)
+        os.chmod(tmp, 0o755)
+        for f in tmp.iterdir():
+            os.chmod(f, 0o644)
+        if out_dir.exists():
+            old = out_dir.with_name(f".{out_dir.name}.old.{os.getpid()}")
+            os.replace(out_dir, old)
+            os.replace(tmp, out_dir)
+            shutil.rmtree(old)
+        else:
+            os.replace(tmp, out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out_dir
+
+
+def save_random_checkpoint(out_dir: Path, model_name: str = "vgiga", seed: int = 0,
+                           **model_overrides: Any) -> Path:
+    """A randomly initialised (seeded) model exported as a real version directory."""
+    cfg = default_config(model_name, **model_overrides)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        model = build_model(cfg)
+    return export_model(model, CheckpointConfig(cfg), Path(out_dir),
+                        {"notes": [f"randomly initialised (seed {seed}); not trained"],
+                         "metrics": {}, "training_data": None})
+
+
+@dataclass
+class ModelVersion:
+    """A loaded, ready-to-serve model version (see module docstring)."""
+
+    name: str
+    version: str
+    digest: str
+    config: dict[str, Any]
+    card: dict[str, Any]
+    path: Path
+    model: GraspModel
+    checkpoint_config: CheckpointConfig
+    detector: Detector = dataclasses.field(repr=False)
+
+    @property
+    def predicts_width(self) -> bool:
+        return self.model.predicts_width
+
+    @property
+    def stochastic(self) -> bool:
+        return type(self.model).stochastic
+
+    def detect(self, vol: TsdfVolume, params: DetectParams) -> DetectResult:
+        """Ranked grasps for one TSDF (positions in the caller's frame, metres)."""
+        return self.detector.detect(vol, params)
+
+    def detect_batch(self, items: Sequence[tuple[TsdfVolume, DetectParams]]
+                     ) -> list[DetectResult]:
+        """The encoder runs once on the stacked batch; each result equals its detect()."""
+        return self.detector.detect_batch(items)
+
+    def verify(self) -> None:
+        """Warm-up + sanity detect on the built-in TSDF; raises CheckpointError."""
+        from vgiga.synthetic import demo_tsdf
+
+        vol = TsdfVolume(demo_tsdf())
+        params = DetectParams(num_samples=4, max_grasps=16, min_quality=0.0, seed=0,
+                              include_mesh=False)
+        try:
+            raw, _ = self.detector.raw_samples(vol, params)
+            res = self.detect(vol, params)
+        except Exception as exc:  # surfaced as a load failure, with the cause
+            raise CheckpointError(f"{self.path}: sanity detect failed: {exc!r}") from exc
+        heads = [raw.quality, raw.rotation] + ([] if raw.width is None else [raw.width])
+        if raw.quality.numel() == 0 or not all(torch.isfinite(t).all() for t in heads):
+            raise CheckpointError(f"{self.path}: sanity detect gave no or non-finite outputs")
+        if (raw.width is None) == self.predicts_width:
+            raise CheckpointError(f"{self.path}: width presence disagrees with the config")
+        for g in res.grasps:
+            vals = [*g.position, *g.orientation, g.quality] + ([] if g.width is None
+                                                              else [g.width])
+            if not np.all(np.isfinite(vals)):
+                raise CheckpointError(f"{self.path}: sanity detect gave non-finite values")
+            if abs(np.linalg.norm(g.orientation) - 1.0) > 1e-4 or not 0 <= g.quality <= 1:
+                raise CheckpointError(f"{self.path}: sanity detect gave an invalid grasp {g}")
+
+
+def load_model_version(path: Path) -> ModelVersion:
+    """Load `models/<name>/<version>/`; raises CheckpointError(reason) on any problem."""
+    path = Path(path)
+    if not path.is_dir():
+        raise CheckpointError(f"{path}: not a directory")
+    pickles = sorted(p.name for p in path.iterdir() if p.suffix.lower() in PICKLE_SUFFIXES)
+    if pickles:
+        raise CheckpointError(f"{path}: refusing to load a directory with pickle-format "
+                              f"files {pickles}; weights must be {WEIGHTS} only")
+    for fname in (WEIGHTS, CONFIG):
+        if not (path / fname).is_file():
+            raise CheckpointError(f"{path}: missing {fname}")
+    try:
+        raw = json.loads((path / CONFIG).read_text())
+        ckpt_cfg = CheckpointConfig.from_json(raw)
+    except json.JSONDecodeError as exc:
+        raise CheckpointError(f"{path / CONFIG}: not valid JSON ({exc})") from exc
+    except (ConfigError, UnknownModelError) as exc:
+        raise CheckpointError(f"{path / CONFIG}: {exc}") from exc
+    card: dict[str, Any] = {}
+    if (path / CARD_JSON).is_file():
+        try:
+            card = json.loads((path / CARD_JSON).read_text())
+        except json.JSONDecodeError as exc:
+            raise CheckpointError(f"{path / CARD_JSON}: not valid JSON ({exc})") from exc
+    digest = sha256_file(path / WEIGHTS)
+    if card.get("sha256") and card["sha256"] != digest:
+        raise CheckpointError(f"{path}: sha256 of {WEIGHTS} is {digest} but the model card "
+                              f"says {card['sha256']} (file changed or corrupt)")
+    try:
+        tensors = load_file(str(path / WEIGHTS))
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise CheckpointError(f"{path / WEIGHTS}: not a readable safetensors file ({exc})"
+                              ) from exc
+    model = build_model(ckpt_cfg.model)
+    expected = model.state_dict()
+    missing = sorted(set(expected) - set(tensors))
+    unexpected = sorted(set(tensors) - set(expected))
+    if missing or unexpected:
+        raise CheckpointError(f"{path / WEIGHTS}: weights do not match model "
+                              f"{ckpt_cfg.model.name!r}: missing {missing[:5]}"
+                              f"{'...' if len(missing) > 5 else ''}, unexpected "
+                              f"{unexpected[:5]}{'...' if len(unexpected) > 5 else ''}")
+    for k, v in expected.items():
+        if tuple(tensors[k].shape) != tuple(v.shape):
+            raise CheckpointError(f"{path / WEIGHTS}: {k} has shape {tuple(tensors[k].shape)},"
+                                  f" the config needs {tuple(v.shape)}")
+        if not tensors[k].is_floating_point() or not torch.isfinite(tensors[k]).all():
+            raise CheckpointError(f"{path / WEIGHTS}: {k} is not finite floating point")
+    model.load_state_dict({k: t.to(torch.float32) for k, t in tensors.items()}, strict=True)
+    model.eval()
+    if ckpt_cfg.inference.num_threads > 0:
+        torch.set_num_threads(ckpt_cfg.inference.num_threads)
+    return ModelVersion(
+        name=path.parent.name, version=path.name, digest=digest, config=raw, card=card,
+        path=path, model=model, checkpoint_config=ckpt_cfg,
+        detector=Detector(model, ckpt_cfg.inference),
+    )
+
+
+def export_run(run_dir: Path, repo: Path, name: str, version: str, which: str = "best"
+               ) -> Path:
+    """Copy a training run's `best` or `last` checkpoint to `repo/name/version` (the
+    model-repository layout), validating it by loading it first."""
+    src = Path(run_dir) / which
+    loaded = load_model_version(src)
+    card = {k: v for k, v in loaded.card.items() if k not in ("name", "version", "sha256")}
+    card["exported_from"] = str(src.resolve())
+    out = export_model(loaded.model, loaded.checkpoint_config, Path(repo) / name / version,
+                       card)
+    load_model_version(out).verify()
+    return out
+
+
+def export_command(args: Any) -> int:
+    import sys
+
+    try:
+        out = export_run(Path(args.run_dir), Path(args.repo), args.name, args.version,
+                         args.which)
+    except CheckpointError as exc:
+        print(f"error: {exc.reason}", file=sys.stderr)
+        return 2
+    digest = sha256_file(out / WEIGHTS)
+    print(f"exported {out} (sha256 {digest})")
+    return 0

@@ -1,0 +1,45 @@
+"""`vgiga train` and `vgiga export` (argparse only; handlers imported when run)."""
+
+from __future__ import annotations
+
+import argparse
+
+from vgiga.cli import add_command
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = add_command(
+        sub, "train", handler="vgiga.train:train_command", extra="core",
+        help="train a registered model (giga, vgiga, vgiga-cvae) on a dataset directory",
+    )
+    p.add_argument("--dataset", required=True, help="dataset directory (docs/dataset_format.md)")
+    p.add_argument("--model", required=True, help="registered model name")
+    p.add_argument("--out", required=True, help="run directory (checkpoints, metrics, curves)")
+    p.add_argument("--epochs", type=int, default=None, help="epochs (default 10)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --out from its last epoch checkpoint")
+    p.add_argument("--batch-size", type=int, default=None, help="batch size (default 32)")
+    p.add_argument("--lr", type=float, default=None, help="Adam learning rate (default 2e-4)")
+    p.add_argument("--seed", type=int, default=None, help="seed of everything (default 0)")
+    p.add_argument("--val-fraction", type=float, default=None, help="validation share (0.1)")
+    p.add_argument("--augment", action="store_true",
+                   help="random 90-degree turns about z and z shifts (metres and voxels kept "
+                        "consistent)")
+    p.add_argument("--selection", default=None,
+                   help="train on splits/<NAME>.json of the dataset (e.g. clean, balanced)")
+    p.add_argument("--device", default=None, help="auto (cuda when present), cpu or cuda")
+    p.add_argument("--max-steps-per-epoch", type=int, default=None,
+                   help="cap on optimiser steps per epoch (smoke runs)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="model config override, e.g. --set kl_weight=0.01 (repeatable)")
+
+    e = add_command(
+        sub, "export", handler="vgiga.checkpoint:export_command", extra="core",
+        help="copy a run's checkpoint into a model repository as models/NAME/VERSION",
+    )
+    e.add_argument("run_dir", help="run directory written by `vgiga train`")
+    e.add_argument("--repo", required=True, help="model repository root (e.g. models/)")
+    e.add_argument("--name", required=True, help="model name in the repository")
+    e.add_argument("--version", required=True, help="version (directory name, e.g. 1)")
+    e.add_argument("--which", choices=("best", "last"), default="best",
+                   help="the best-validation-accuracy checkpoint or the last epoch's")

@@ -1,0 +1,224 @@
+"""The detect pipeline the service calls: TSDF -> ranked grasps in the caller's frame.
+
+Per request: the encoder runs once (on the stacked batch for `detect_batch`); grasp
+centres are the voxel centres of the near-surface band (facts §6.2: 'outside' voxels
+dilated, never into 'inside', minus the border); every centre's features are read from
+the planes once, its latent-independent decoder terms computed once, and its n latent
+samples decoded as one batched matmul. Post-processing (numpy, facts §6.2 adapted to n
+samples per centre):
+
+1. a sample's quality is zeroed where its predicted width is out of range;
+2. centre score S = best sample quality; smoothed with a Gaussian (sigma voxels)
+   normalised over the band (a centre's smoothed score only averages band centres);
+3. centres with smoothed score < min_quality are dropped; NMS keeps centres that are
+   the maximum of their `nms_window`^3 neighbourhood;
+4. each sample at a kept centre gets quality q_s * S_smoothed / S, so the best sample
+   carries the centre's smoothed score (for n = 1 this is exactly GIGA's score);
+   samples below min_quality are dropped, and a sample within `dedup_angle_deg` of a
+   better one at the same centre (modulo the gripper flip) is a duplicate;
+5. rank by quality (ties: centre index, then sample), keep `max_grasps`.
+
+Frames: the grid's axes are the caller's axes; position = origin + (i + 0.5) * voxel
+size. The network sees normalised coordinates only, so a voxel size other than the
+training one (0.0075 m) means the scene is read as a scaled copy of a training scene:
+widths scale with it (width_m = width_grid_units * R * voxel_size), and the width filter
+bounds of the config (metres at 0.0075 m) scale the same way.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from scipy import ndimage
+
+from vgiga.config import InferenceConfig
+from vgiga.grasps import DetectParams, DetectResult, Grasp, Mesh, TsdfVolume
+from vgiga.models import GraspModel
+from vgiga.networks import PLANES
+from vgiga.rotations import symmetric_angle_np
+from vgiga_proto import grid
+
+R = grid.RESOLUTION
+
+
+def centre_mask(values: np.ndarray, cfg: InferenceConfig) -> np.ndarray:
+    """Boolean (R, R, R) mask of the grasp centres considered (facts §6.2 steps 2 and 4)."""
+    th = cfg.tsdf_mask_threshold
+    outside = values > th
+    inside = (values > 1e-3) & (values < th)
+    if cfg.mask_dilation > 0:
+        valid = ndimage.binary_dilation(outside, iterations=cfg.mask_dilation, mask=~inside)
+    else:
+        valid = outside.copy()
+    b = cfg.border_xy_voxels
+    valid[:b] = False
+    valid[R - b:] = False
+    valid[:, :b] = False
+    valid[:, R - b:] = False
+    valid[:, :, : cfg.border_z_voxels] = False
+    return valid
+
+
+def centre_points(index: np.ndarray) -> np.ndarray:
+    """Normalised coordinates (N, 3) of voxel centres `index` (N, 3)."""
+    return (index.astype(np.float32) + 0.5) / R - 0.5
+
+
+def gather_features(planes: torch.Tensor, b: int, index: torch.Tensor) -> torch.Tensor:
+    """Plane features (N, 3C) at voxel centres `index` (N, 3) of batch item b.
+
+    A voxel-centre query lands exactly on a feature-cell centre, where bilinear sampling
+    returns that cell's value, so this equals `networks.sample_planes` there."""
+    feats = []
+    for p, (_, (a, c)) in enumerate(PLANES):
+        feats.append(planes[p, b][:, index[:, a], index[:, c]])  # (C, N)
+    return torch.cat(feats, dim=0).t().contiguous()
+
+
+def _smooth(score: np.ndarray, mask: np.ndarray, sigma: float) -> np.ndarray:
+    if sigma <= 0:
+        return score
+    num = ndimage.gaussian_filter(score, sigma, mode="nearest")
+    den = ndimage.gaussian_filter(mask.astype(np.float32), sigma, mode="nearest")
+    return np.where(mask, num / np.maximum(den, 1e-6), 0.0).astype(np.float32)
+
+
+def postprocess(
+    index: np.ndarray,
+    quality: np.ndarray,
+    rotation: np.ndarray,
+    width: np.ndarray | None,
+    mask: np.ndarray,
+    params: DetectParams,
+    cfg: InferenceConfig,
+) -> list[tuple[float, int, int]]:
+    """Steps 1-5 above on raw samples (N centres x S samples) -> [(quality, centre row,
+    sample)] ranked. `width` in grid-edge units."""
+    q = quality.astype(np.float32, copy=True)
+    if width is not None:
+        w_m = width * grid.SIZE  # the bounds are metres at the training grid edge
+        q[(w_m < cfg.width_min_m) | (w_m > cfg.width_max_m)] = 0.0
+    if index.shape[0] == 0:
+        return []
+    best = q.max(axis=1)
+    vol = np.zeros(mask.shape, np.float32)
+    vol[index[:, 0], index[:, 1], index[:, 2]] = best
+    smooth = _smooth(vol, mask, cfg.smoothing_sigma)
+    smooth[smooth < params.min_quality] = 0.0
+    peaks = (ndimage.maximum_filter(smooth, size=cfg.nms_window) == smooth) & (smooth > 0)
+    keep_rows = np.flatnonzero(peaks[index[:, 0], index[:, 1], index[:, 2]])
+    dedup_rad = np.deg2rad(cfg.dedup_angle_deg)
+    out: list[tuple[float, int, int]] = []
+    for row in keep_rows:
+        factor = smooth[tuple(index[row])] / best[row]
+        qs = q[row] * factor
+        order = np.lexsort((np.arange(qs.shape[0]), -qs))
+        kept: list[int] = []
+        for s in order:
+            if qs[s] < params.min_quality:
+                break
+            if kept and (symmetric_angle_np(rotation[row, kept], rotation[row, s]).min()
+                         < dedup_rad):
+                continue
+            kept.append(int(s))
+            out.append((float(qs[s]), int(row), int(s)))
+    out.sort(key=lambda t: (-t[0], t[1], t[2]))
+    return out[: params.max_grasps]
+
+
+class Detector:
+    """Inference for one loaded model. Thread-safe: no mutable state, local generators."""
+
+    def __init__(self, model: GraspModel, cfg: InferenceConfig) -> None:
+        self.model = model.eval()
+        self.cfg = cfg
+
+    def detect(self, vol: TsdfVolume, params: DetectParams) -> DetectResult:
+        return self.detect_batch([(vol, params)])[0]
+
+    def detect_batch(self, items: Sequence[tuple[TsdfVolume, DetectParams]]
+                     ) -> list[DetectResult]:
+        if not items:
+            return []
+        with torch.inference_mode():
+            t0 = time.perf_counter()
+            x = torch.from_numpy(np.stack([np.asarray(v.values, np.float32) for v, _ in items]))
+            planes = self.model.encode(x)
+            t_enc = (time.perf_counter() - t0) * 1e3 / len(items)
+            return [self._one(planes, b, vol, params, t_enc)
+                    for b, (vol, params) in enumerate(items)]
+
+    def _one(self, planes, b, vol: TsdfVolume, params: DetectParams, t_enc: float):
+        timing = {"encode_ms": t_enc}
+        t = time.perf_counter()
+        values = np.asarray(vol.values, np.float32)
+        mask = centre_mask(values, self.cfg)
+        index = np.argwhere(mask)
+        timing["mask_ms"] = (time.perf_counter() - t) * 1e3
+        t = time.perf_counter()
+        samples = self.sample(planes, b, index, params)
+        timing["decode_ms"] = (time.perf_counter() - t) * 1e3
+        t = time.perf_counter()
+        quality = samples.quality.numpy()
+        rotation = samples.rotation.numpy()
+        width = None if samples.width is None else samples.width.numpy()
+        ranked = postprocess(index, quality, rotation, width, mask, params, self.cfg)
+        grasps = []
+        origin = np.asarray(vol.origin, np.float64)
+        edge = R * vol.voxel_size
+        for qual, row, s in ranked:
+            pos = grid.voxel_centers(index[row], origin, vol.voxel_size)
+            rot = rotation[row, s].astype(np.float64)
+            rot /= np.linalg.norm(rot)
+            grasps.append(Grasp(
+                position=(float(pos[0]), float(pos[1]), float(pos[2])),
+                orientation=(float(rot[0]), float(rot[1]), float(rot[2]), float(rot[3])),
+                width=None if width is None else float(width[row, s] * edge),
+                quality=min(1.0, max(0.0, qual)),
+                center=(int(index[row, 0]), int(index[row, 1]), int(index[row, 2])),
+                sample=s,
+            ))
+        timing["postprocess_ms"] = (time.perf_counter() - t) * 1e3
+        mesh = None
+        if params.include_mesh:
+            t = time.perf_counter()
+            mesh = self.mesh(planes[:, b : b + 1], vol)
+            timing["mesh_ms"] = (time.perf_counter() - t) * 1e3
+        timing["total_ms"] = sum(timing.values())
+        return DetectResult(grasps=grasps, timing_ms=timing, mesh=mesh)
+
+    def raw_samples(self, vol: TsdfVolume, params: DetectParams, factored: bool = True):
+        """Every sample at every band centre before post-processing, with the centres'
+        voxel index: (GraspSamples, index (N, 3))."""
+        with torch.inference_mode():
+            planes = self.model.encode(torch.from_numpy(np.asarray(vol.values, np.float32))[None])
+            index = np.argwhere(centre_mask(np.asarray(vol.values, np.float32), self.cfg))
+            return self.sample(planes, 0, index, params, factored), index
+
+    def sample(self, planes: torch.Tensor, b: int, index: np.ndarray, params: DetectParams,
+               factored: bool = True):
+        """Raw grasp samples (N centres x S) at voxel `index` (N, 3) of batch item b."""
+        gen = torch.Generator().manual_seed(int(params.seed))
+        idx = torch.from_numpy(index.astype(np.int64))
+        feats = gather_features(planes, b, idx)
+        points = torch.from_numpy(centre_points(index))
+        n = params.num_samples if self.model.stochastic else 1
+        return self.model.sample_grasps(points, feats, n, float(params.temperature), gen,
+                                        factored=factored)
+
+    def mesh(self, planes: torch.Tensor, vol: TsdfVolume) -> Mesh | None:
+        """Marching cubes (level: occupancy 0.5) of the occupancy head at the voxel
+        centres, in the caller's frame. None when the field has no surface."""
+        from skimage import measure
+
+        index = np.stack(np.meshgrid(*[np.arange(R)] * 3, indexing="ij"), -1).reshape(-1, 3)
+        points = torch.from_numpy(centre_points(index)).unsqueeze(0)
+        logits = self.model.occupancy_logits(planes, points).reshape(R, R, R).numpy()
+        if not (logits.min() < 0.0 < logits.max()):
+            return None
+        verts, faces, _, _ = measure.marching_cubes(logits, level=0.0)
+        verts = grid.voxel_centers(verts, np.asarray(vol.origin), vol.voxel_size)
+        return Mesh(vertices=verts.astype(np.float32), faces=faces.astype(np.int32))

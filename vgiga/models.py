@@ -1,0 +1,429 @@
+"""The model registry: `giga`, `vgiga`, `vgiga-cvae` (pure PyTorch).
+
+A model exposes `encode` (TSDF -> feature planes), `loss` (one training batch ->
+scalar loss and logged terms), `eval_quality` (validation accuracy inputs) and
+`sample_grasps` (per-centre features -> n grasp samples). The trainer and the inference
+pipeline only use these, so adding a model is one class plus `@register`.
+
+Batches (see `vgiga.dataset`): `tsdf` (B, 40, 40, 40) wire encoding; `pos` (B, 3) grasp
+centre, normalised coords; `label` (B,) 0/1; `rotations` (B, 2, 4) [q, flip_z(q)];
+`width` (B,) metres / 0.30 (grid-edge units); `occ_points` (B, M, 3) normalised,
+`occ_labels` (B, M); multi-label: `yaw_rotations` (B, K, 2, 4), `yaw_success` (B, K),
+`yaw_width` (B, K).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import ClassVar
+
+import torch
+import torch.nn.functional as F  # noqa: N812 (the PyTorch idiom)
+from torch import nn
+
+from vgiga.config import ModelConfig
+from vgiga.networks import LocalDecoder, TriPlaneEncoder, sample_planes
+from vgiga.rotations import rotation_loss, symmetric_rotation_features
+from vgiga_proto import grid
+
+LOGVAR_RANGE = (-10.0, 6.0)  # keeps exp(logvar) finite early in training
+
+
+class UnknownModelError(KeyError):
+    """A model name that is not in the registry."""
+
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+
+@dataclass
+class LossOutput:
+    loss: torch.Tensor  # scalar
+    terms: dict[str, float]  # logged loss terms (detached)
+    quality: torch.Tensor  # (B, S) predicted success probabilities ...
+    target: torch.Tensor  # (B, S) ... and their 0/1 labels, for train accuracy
+
+
+@dataclass
+class GraspSamples:
+    quality: torch.Tensor  # (N, S) success probability
+    rotation: torch.Tensor  # (N, S, 4) unit quaternions (x, y, z, w), grid frame
+    width: torch.Tensor | None  # (N, S) grid-edge units (metres / (R * voxel size))
+
+
+MODELS: dict[str, type[GraspModel]] = {}
+
+
+def register(cls: type[GraspModel]) -> type[GraspModel]:
+    MODELS[cls.registry_name] = cls
+    return cls
+
+
+def known_models() -> list[str]:
+    return sorted(MODELS)
+
+
+def model_class(name: str) -> type[GraspModel]:
+    try:
+        return MODELS[name]
+    except KeyError:
+        raise UnknownModelError(
+            f"unknown model {name!r}; known models: {', '.join(known_models())}"
+        ) from None
+
+
+def default_config(name: str, **overrides: object) -> ModelConfig:
+    """The registered model's default config (with `overrides`)."""
+    cls = model_class(name)
+    return dataclasses.replace(ModelConfig(name=name, **cls.config_defaults), **overrides)
+
+
+def build_model(cfg: ModelConfig) -> GraspModel:
+    return model_class(cfg.name)(cfg)
+
+
+def occupancy_bce(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    return F.binary_cross_entropy_with_logits(logits, labels.float(), reduction="none").mean(-1)
+
+
+def width_sq_error(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Squared width error in voxel units (facts §5.2), widths in grid-edge units."""
+    return (grid.RESOLUTION * (pred - target)) ** 2
+
+
+def kl_standard(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
+    """Closed-form KL(N(mu, diag exp(logvar)) || N(0, I)), summed over the last dim."""
+    return 0.5 * (mu.square() + logvar.exp() - 1.0 - logvar).sum(-1)
+
+
+def kl_gaussians(mu_q, logvar_q, mu_p, logvar_p) -> torch.Tensor:
+    """Closed-form KL(N_q || N_p) of diagonal Gaussians, summed over the last dim."""
+    return 0.5 * (
+        logvar_p - logvar_q + (logvar_q.exp() + (mu_q - mu_p).square()) / logvar_p.exp() - 1.0
+    ).sum(-1)
+
+
+class GraspModel(nn.Module):
+    """Shared part: the tri-plane encoder and the occupancy decoder (facts §4.2)."""
+
+    registry_name: ClassVar[str]
+    stochastic: ClassVar[bool]
+    multi_label: ClassVar[bool] = False  # trains on every yaw's outcome
+    config_defaults: ClassVar[dict[str, object]] = {}
+    # Model-card text: where this model departs from the paper / GIGA, and why.
+    departures: ClassVar[tuple[str, ...]] = ()
+    val_acc_definition: ClassVar[str] = ""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.encoder = TriPlaneEncoder(cfg.c_dim, cfg.unet_depth, cfg.unet_start_filters,
+                                       cfg.shared_unet)
+        self.feat_dim = 3 * cfg.c_dim
+        self.occ_decoder = self._decoder(1)
+
+    @property
+    def predicts_width(self) -> bool:
+        return self.cfg.predict_width
+
+    def _decoder(self, out_dim: int, z_dim: int = 0) -> LocalDecoder:
+        return LocalDecoder(self.feat_dim, self.cfg.hidden, self.cfg.n_blocks, out_dim, z_dim)
+
+    def encode(self, tsdf: torch.Tensor) -> torch.Tensor:
+        """(B, R, R, R) wire-encoded TSDF -> planes (3, B, C, R, R)."""
+        return self.encoder(tsdf)
+
+    def occupancy_logits(self, planes: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+        """Occupancy logits (B, M) at normalised points (B, M, 3)."""
+        return self.occ_decoder(points, sample_planes(planes, points)).squeeze(-1)
+
+    def _common(self, batch: dict[str, torch.Tensor]):
+        planes = self.encode(batch["tsdf"])
+        pos = batch["pos"]
+        feats = sample_planes(planes, pos.unsqueeze(1)).squeeze(1)
+        occ = occupancy_bce(self.occupancy_logits(planes, batch["occ_points"]),
+                            batch["occ_labels"])
+        return planes, pos, feats, occ
+
+    def loss(self, batch: dict[str, torch.Tensor], gen: torch.Generator | None) -> LossOutput:
+        raise NotImplementedError
+
+    def eval_quality(self, batch: dict[str, torch.Tensor],
+                     gen: torch.Generator | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Validation accuracy inputs: predicted probabilities (B, S) and labels (B, S)."""
+        raise NotImplementedError
+
+    def sample_grasps(self, points: torch.Tensor, feats: torch.Tensor, num_samples: int,
+                      temperature: float, gen: torch.Generator | None,
+                      factored: bool = True) -> GraspSamples:
+        """Grasps at centres `points` (N, 3) (normalised) with plane features (N, 3C).
+
+        `factored` evaluates the latent-independent decoder terms once per centre;
+        `factored=False` is the straightforward computation (same result)."""
+        raise NotImplementedError
+
+
+def _item(t: torch.Tensor) -> float:
+    return float(t.detach())
+
+
+def _noise(shape: tuple[int, ...], gen: torch.Generator | None, like: torch.Tensor):
+    return torch.randn(shape, generator=gen, dtype=like.dtype, device=like.device)
+
+
+def _split_stats(stats: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    mu, logvar = stats.chunk(2, dim=-1)
+    return mu, logvar.clamp(*LOGVAR_RANGE)
+
+
+@register
+class Giga(GraspModel):
+    """Deterministic GIGA (facts §4.2): quality, rotation, width and occupancy decoders."""
+
+    registry_name = "giga"
+    stochastic = False
+    config_defaults: ClassVar[dict[str, object]] = {"predict_width": True}
+    departures = (
+        "One voxel convention (voxel centre (i+0.5)v, grid_sample align_corners=False) for "
+        "the encoder, training queries and inference queries; GIGA mixes three (facts §4.10).",
+        "Feature planes are means over the collapsed axis (equal to GIGA's scatter-mean).",
+        "Width is predicted (GIGA's width head), in units of the 40-voxel grid edge.",
+    )
+    val_acc_definition = "accuracy of round(q) at the labelled centre vs the label (GIGA)."
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__(cfg)
+        self.qual_decoder = self._decoder(1)
+        self.rot_decoder = self._decoder(4)
+        self.width_decoder = self._decoder(1) if cfg.predict_width else None
+
+    def _heads(self, p, c):
+        q = self.qual_decoder(p, c).squeeze(-1)
+        r = F.normalize(self.rot_decoder(p, c), dim=-1)
+        w = self.width_decoder(p, c).squeeze(-1) if self.width_decoder is not None else None
+        return q, r, w
+
+    def loss(self, batch, gen):
+        _, pos, feats, occ = self._common(batch)
+        q_logit, rot, width = self._heads(pos, feats)
+        y = batch["label"].float()
+        l_qual = F.binary_cross_entropy_with_logits(q_logit, y, reduction="none")
+        l_rot = rotation_loss(rot, batch["rotations"])
+        grasp = l_rot
+        terms = {}
+        if width is not None:
+            l_width = width_sq_error(width, batch["width"])
+            grasp = grasp + self.cfg.width_weight * l_width
+            terms["loss_width"] = _item((y * l_width).sum() / y.sum().clamp(min=1))
+        loss = (l_qual + y * grasp + self.cfg.occ_weight * occ).mean()
+        terms.update(loss_all=_item(loss), loss_qual=_item(l_qual.mean()),
+                     loss_rot=_item((y * l_rot).sum() / y.sum().clamp(min=1)),
+                     loss_occ=_item(occ.mean()))
+        return LossOutput(loss, terms, torch.sigmoid(q_logit.detach()).unsqueeze(1),
+                          y.unsqueeze(1))
+
+    def eval_quality(self, batch, gen):
+        planes = self.encode(batch["tsdf"])
+        feats = sample_planes(planes, batch["pos"].unsqueeze(1)).squeeze(1)
+        q = torch.sigmoid(self.qual_decoder(batch["pos"], feats).squeeze(-1))
+        return q.unsqueeze(1), batch["label"].float().unsqueeze(1)
+
+    def sample_grasps(self, points, feats, num_samples, temperature, gen, factored=True):
+        q, r, w = self._heads(points, feats)
+        return GraspSamples(torch.sigmoid(q).unsqueeze(1), r.unsqueeze(1),
+                            None if w is None else w.unsqueeze(1))
+
+
+class _LatentGrasp(GraspModel):
+    """Shared by the VAE models: the decoder (z + local features) -> quality, rotation
+    (+ width), and the batched, factored sampling used at inference."""
+
+    stochastic = True
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__(cfg)
+        self.out_dim = 5 + int(cfg.predict_width)
+        self.grasp_decoder = self._decoder(self.out_dim, z_dim=cfg.latent_dim)
+
+    def _split_out(self, out: torch.Tensor):
+        q = out[..., 0]
+        r = F.normalize(out[..., 1:5], dim=-1)
+        w = out[..., 5] if self.cfg.predict_width else None
+        return q, r, w
+
+    def _decode(self, p: torch.Tensor, c: torch.Tensor, z: torch.Tensor):
+        """p (B, 3), c (B, F), z (B, S, L) -> heads of shape (B, S) / (B, S, 4)."""
+        s = z.shape[1]
+        out = self.grasp_decoder(p.unsqueeze(1).expand(-1, s, -1),
+                                 c.unsqueeze(1).expand(-1, s, -1), z)
+        return self._split_out(out)
+
+    def _sampling_stats(self, points, feats) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and log-variance (N, L) of z at inference."""
+        raise NotImplementedError
+
+    def sample_grasps(self, points, feats, num_samples, temperature, gen, factored=True):
+        mu, logvar = self._sampling_stats(points, feats)
+        eps = _noise((points.shape[0], num_samples, self.cfg.latent_dim), gen, feats)
+        z = mu.unsqueeze(1) + (temperature * torch.exp(0.5 * logvar)).unsqueeze(1) * eps
+        if factored:
+            proj = self.grasp_decoder.project(points, feats)
+            out = self.grasp_decoder.run_projected(proj, z)
+            q, r, w = self._split_out(out)
+        else:
+            q, r, w = self._decode(points, feats, z)
+        return GraspSamples(torch.sigmoid(q), r, w)
+
+
+@register
+class VGiga(_LatentGrasp):
+    """Variational GIGA as the paper describes it: encoder (centre + local features) ->
+    mu, sigma; z = mu + sigma * eps; decoder (z + local features) -> quality, rotation.
+    n samples per centre in training with the affordance losses averaged over them, the
+    occupancy loss, and w * the closed-form KL to N(0, I)."""
+
+    registry_name = "vgiga"
+    config_defaults: ClassVar[dict[str, object]] = {"predict_width": False}
+    departures = (
+        "Rotation output is a 4-d unit quaternion (x, y, z, w) trained with GIGA's "
+        "flip-symmetric loss; the paper says 3-d, which no rotation parameterisation that "
+        "GIGA's loss accepts has.",
+        "The KL term is the closed-form KL(N(mu, sigma^2) || N(0, I)) summed over the latent "
+        "dims; the paper names torch.nn.functional.kl_div, which computes a different "
+        "quantity (a KL between two given discrete distributions).",
+        "Width is not predicted (as the paper): grasps carry width None.",
+        "The latent encoder and the decoder are ConvONet local decoders (hidden 32, 5 blocks) "
+        "with 2*latent and 5 outputs; z enters the decoder through a linear layer added to "
+        "the point embedding (the paper gives no layer shapes).",
+    )
+    val_acc_definition = (
+        "accuracy of round(q) of each of the n generated grasps at the labelled centre vs "
+        "the label, averaged over the samples (the paper's 'average validation quality of "
+        "generated grasps', Fig. 3/4)."
+    )
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__(cfg)
+        self.latent_encoder = self._decoder(2 * cfg.latent_dim)
+
+    def _sampling_stats(self, points, feats):
+        return _split_stats(self.latent_encoder(points, feats))
+
+    def _forward_samples(self, pos, feats, num_samples, gen):
+        mu, logvar = self._sampling_stats(pos, feats)
+        eps = _noise((pos.shape[0], num_samples, self.cfg.latent_dim), gen, feats)
+        z = mu.unsqueeze(1) + torch.exp(0.5 * logvar).unsqueeze(1) * eps
+        return mu, logvar, self._decode(pos, feats, z)
+
+    def loss(self, batch, gen):
+        _, pos, feats, occ = self._common(batch)
+        s = self.cfg.train_samples
+        mu, logvar, (q_logit, rot, width) = self._forward_samples(pos, feats, s, gen)
+        y = batch["label"].float()
+        l_qual = F.binary_cross_entropy_with_logits(q_logit, y.unsqueeze(1).expand(-1, s),
+                                                    reduction="none").mean(1)
+        l_rot = rotation_loss(rot, batch["rotations"].unsqueeze(1)).mean(1)
+        grasp = l_rot
+        terms = {}
+        if width is not None:
+            l_width = width_sq_error(width, batch["width"].unsqueeze(1)).mean(1)
+            grasp = grasp + self.cfg.width_weight * l_width
+            terms["loss_width"] = _item((y * l_width).sum() / y.sum().clamp(min=1))
+        kl = kl_standard(mu, logvar)
+        loss = (l_qual + y * grasp + self.cfg.occ_weight * occ + self.cfg.kl_weight * kl).mean()
+        terms.update(loss_all=_item(loss), loss_qual=_item(l_qual.mean()),
+                     loss_rot=_item((y * l_rot).sum() / y.sum().clamp(min=1)),
+                     loss_occ=_item(occ.mean()), loss_kl=_item(kl.mean()))
+        return LossOutput(loss, terms, torch.sigmoid(q_logit.detach()),
+                          y.unsqueeze(1).expand(-1, s))
+
+    def eval_quality(self, batch, gen):
+        planes = self.encode(batch["tsdf"])
+        pos = batch["pos"]
+        feats = sample_planes(planes, pos.unsqueeze(1)).squeeze(1)
+        s = self.cfg.train_samples
+        _, _, (q_logit, _, _) = self._forward_samples(pos, feats, s, gen)
+        return torch.sigmoid(q_logit), batch["label"].float().unsqueeze(1).expand(-1, s)
+
+
+@register
+class VGigaCvae(_LatentGrasp):
+    """Conditional VAE on the multi-label yaw data (beyond the paper).
+
+    Training: for every tried yaw k of a grasp point, the posterior encoder sees the
+    centre, its local features and the yaw's rotation (as sign- and flip-invariant
+    features) -> q(z | c, r_k); the decoder reconstructs r_k, predicts that yaw's outcome
+    (quality) and, on successes, its width. KL to the prior: N(0, I) (`prior="standard"`)
+    or a learned conditional prior p(z | c) (`prior="learned"`). Inference samples the
+    prior only, so the samples at one centre spread over the rotation modes it learned.
+    """
+
+    registry_name = "vgiga-cvae"
+    multi_label = True
+    config_defaults: ClassVar[dict[str, object]] = {"predict_width": True, "prior": "learned"}
+    departures = (
+        "Beyond the paper: trained on every tried yaw of a grasp point (the multi-label "
+        "data the paper names as future work); the training encoder also sees the yaw's "
+        "rotation, as features invariant to quaternion sign and the gripper flip.",
+        "Rotation is a 4-d unit quaternion and the KL term the closed-form Gaussian KL (see "
+        "vgiga).",
+        "Width is predicted per sample (each yaw has its measured width).",
+    )
+    val_acc_definition = (
+        "accuracy of round(max quality over n prior samples) vs the label 'some yaw "
+        "succeeded' (samples that land on a failing yaw are meant to score low)."
+    )
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__(cfg)
+        self.posterior_encoder = self._decoder(2 * cfg.latent_dim, z_dim=9)
+        self.prior_encoder = (self._decoder(2 * cfg.latent_dim)
+                              if cfg.prior == "learned" else None)
+
+    def _sampling_stats(self, points, feats):
+        if self.prior_encoder is None:
+            zeros = feats.new_zeros(points.shape[0], self.cfg.latent_dim)
+            return zeros, zeros
+        return _split_stats(self.prior_encoder(points, feats))
+
+    def loss(self, batch, gen):
+        _, pos, feats, occ = self._common(batch)
+        yaw_rot = batch["yaw_rotations"]  # (B, K, 2, 4)
+        success = batch["yaw_success"].float()  # (B, K)
+        k = yaw_rot.shape[1]
+        p_k = pos.unsqueeze(1).expand(-1, k, -1)
+        c_k = feats.unsqueeze(1).expand(-1, k, -1)
+        mu_q, logvar_q = _split_stats(
+            self.posterior_encoder(p_k, c_k, symmetric_rotation_features(yaw_rot[:, :, 0]))
+        )
+        eps = _noise(mu_q.shape, gen, feats)
+        z = mu_q + torch.exp(0.5 * logvar_q) * eps
+        q_logit, rot, width = self._split_out(self.grasp_decoder(p_k, c_k, z))
+        l_qual = F.binary_cross_entropy_with_logits(q_logit, success, reduction="none").mean(1)
+        l_rot = rotation_loss(rot, yaw_rot).mean(1)
+        loss_b = l_qual + l_rot + self.cfg.occ_weight * occ
+        terms = {}
+        if width is not None:
+            l_width = width_sq_error(width, batch["yaw_width"])
+            n_pos = success.sum().clamp(min=1)
+            loss_b = loss_b + self.cfg.width_weight * (success * l_width).sum(1) / k
+            terms["loss_width"] = _item((success * l_width).sum() / n_pos)
+        if self.prior_encoder is None:
+            kl = kl_standard(mu_q, logvar_q).mean(1)
+        else:
+            mu_p, logvar_p = _split_stats(self.prior_encoder(pos, feats))
+            kl = kl_gaussians(mu_q, logvar_q, mu_p.unsqueeze(1), logvar_p.unsqueeze(1)).mean(1)
+        loss = (loss_b + self.cfg.kl_weight * kl).mean()
+        terms.update(loss_all=_item(loss), loss_qual=_item(l_qual.mean()),
+                     loss_rot=_item(l_rot.mean()), loss_occ=_item(occ.mean()),
+                     loss_kl=_item(kl.mean()))
+        return LossOutput(loss, terms, torch.sigmoid(q_logit.detach()), success)
+
+    def eval_quality(self, batch, gen):
+        """Point-level: the best of n prior samples vs 'some yaw succeeded' (the label)."""
+        planes = self.encode(batch["tsdf"])
+        pos = batch["pos"]
+        feats = sample_planes(planes, pos.unsqueeze(1)).squeeze(1)
+        out = self.sample_grasps(pos, feats, self.cfg.train_samples, 1.0, gen, factored=False)
+        return out.quality.max(dim=1, keepdim=True).values, batch["label"].float().unsqueeze(1)

@@ -1,0 +1,172 @@
+"""Network building blocks: GIGA's tri-plane ConvONet encoder and local implicit decoders.
+
+Coordinates: every query point is in the normalised cube of `vgiga_proto.grid`
+(p_n = p / (R v) - 0.5, in [-0.5, 0.5]^3). Feature planes are sampled with
+`grid_sample(align_corners=False)`, so the query at voxel centre i lands on the centre
+of feature cell i exactly (the one voxel convention, no half-voxel shift).
+Pure PyTorch (the scatter-mean of the original is a mean over the collapsed axis, which
+is the same thing for a 40^3 grid onto 40^2 planes; facts §4.3).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F  # noqa: N812 (the PyTorch idiom)
+from torch import nn
+
+# Plane name -> (kept axes of the (x, y, z) volume, in the order of the plane tensor's
+# (H, W) dims). The plane tensor is (B, C, A, B) for kept axes (a, b).
+PLANES: tuple[tuple[str, tuple[int, int]], ...] = (("xz", (0, 2)), ("xy", (0, 1)), ("yz", (1, 2)))
+
+
+class UNet2d(nn.Module):
+    """The 2D U-Net of facts §4.4: `depth` levels, start filters doubling per level,
+    transposed-conv upsampling, concat skips, final 1x1 conv (in_ch -> out_ch)."""
+
+    def __init__(self, in_ch: int, out_ch: int, depth: int, start_filters: int) -> None:
+        super().__init__()
+        self.down = nn.ModuleList()
+        ch = in_ch
+        chans = []
+        for level in range(depth):
+            out = start_filters * 2**level
+            self.down.append(_double_conv(ch, out))
+            chans.append(out)
+            ch = out
+        self.up_convs = nn.ModuleList()
+        self.up_blocks = nn.ModuleList()
+        for level in reversed(range(depth - 1)):
+            out = chans[level]
+            self.up_convs.append(nn.ConvTranspose2d(ch, out, kernel_size=2, stride=2))
+            self.up_blocks.append(_double_conv(2 * out, out))
+            ch = out
+        self.final = nn.Conv2d(ch, out_ch, kernel_size=1)
+        for m in self.modules():
+            if isinstance(m, nn.Conv2d):
+                nn.init.xavier_normal_(m.weight)
+                nn.init.zeros_(m.bias)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        skips = []
+        for i, block in enumerate(self.down):
+            x = block(x)
+            if i < len(self.down) - 1:
+                skips.append(x)
+                x = F.max_pool2d(x, 2)
+        for up, block in zip(self.up_convs, self.up_blocks, strict=True):
+            x = up(x)
+            x = block(torch.cat([x, skips.pop()], dim=1))
+        return self.final(x)
+
+
+def _double_conv(cin: int, cout: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, 3, padding=1), nn.ReLU(inplace=True),
+        nn.Conv2d(cout, cout, 3, padding=1), nn.ReLU(inplace=True),
+    )
+
+
+class TriPlaneEncoder(nn.Module):
+    """TSDF (B, R, R, R) in the wire encoding -> feature planes (3, B, C, R, R).
+
+    conv_in (3x3x3, 1 -> C, ReLU) per voxel, mean over the collapsed axis for each of the
+    planes xz, xy, yz, then the 2D U-Net. With `shared_unet` one U-Net (GIGA's code)
+    serves the three planes as one batch of 3B images; otherwise three U-Nets (GIGA's
+    paper).
+    """
+
+    def __init__(self, c_dim: int, unet_depth: int, start_filters: int, shared_unet: bool):
+        super().__init__()
+        self.c_dim = c_dim
+        self.conv_in = nn.Conv3d(1, c_dim, 3, padding=1)
+        n = 1 if shared_unet else 3
+        self.unets = nn.ModuleList(
+            UNet2d(c_dim, c_dim, unet_depth, start_filters) for _ in range(n)
+        )
+
+    def forward(self, tsdf: torch.Tensor) -> torch.Tensor:
+        feat = F.relu(self.conv_in(tsdf.unsqueeze(1)))  # (B, C, X, Y, Z)
+        # Mean over the dropped axis: xz drops y (dim 3), xy drops z (4), yz drops x (2).
+        planes = [feat.mean(dim=3), feat.mean(dim=4), feat.mean(dim=2)]
+        if len(self.unets) == 1:
+            b = tsdf.shape[0]
+            out = self.unets[0](torch.cat(planes, dim=0))
+            return out.view(3, b, *out.shape[1:])
+        return torch.stack([u(p) for u, p in zip(self.unets, planes, strict=True)])
+
+
+def sample_planes(planes: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """Bilinear features of `points` (B, N, 3) (normalised coords) from planes
+    (3, B, C, R, R) -> (B, N, 3C), planes concatenated in the order xz, xy, yz."""
+    feats = []
+    for p, (_, (a, b)) in enumerate(PLANES):
+        # grid_sample's grid[..., 0] indexes W (kept axis b), grid[..., 1] indexes H (a).
+        g = torch.stack([points[..., b], points[..., a]], dim=-1).unsqueeze(1) * 2.0
+        f = F.grid_sample(planes[p], g, mode="bilinear", padding_mode="border",
+                          align_corners=False)  # (B, C, 1, N)
+        feats.append(f.squeeze(2))
+    return torch.cat(feats, dim=1).transpose(1, 2)
+
+
+class ResBlock(nn.Module):
+    """Fully connected residual block y = h + L2(relu(L1(relu(h)))), L2 zero-initialised."""
+
+    def __init__(self, size: int) -> None:
+        super().__init__()
+        self.fc0 = nn.Linear(size, size)
+        self.fc1 = nn.Linear(size, size)
+        nn.init.zeros_(self.fc1.weight)
+
+    def forward(self, h: torch.Tensor) -> torch.Tensor:
+        return h + self.fc1(F.relu(self.fc0(F.relu(h))))
+
+
+class LocalDecoder(nn.Module):
+    """ConvONet local decoder (facts §4.6) with an optional extra input (the latent z).
+
+    h = Linear(p) [+ Linear(z)]; per block i: h = ResBlock_i(h + Linear_i(c)); out =
+    Linear(relu(h)). `p` is (.., 3) normalised, `c` the (.., 3C) plane features, `z` the
+    (.., latent) extra input. The feature projections Linear_i(c) and Linear(p) do not
+    depend on z: `project` computes them once so that `run_projected` can evaluate many
+    z per point (the factored form used at inference).
+    """
+
+    def __init__(self, c_in: int, hidden: int, n_blocks: int, out_dim: int, z_dim: int = 0):
+        super().__init__()
+        self.fc_p = nn.Linear(3, hidden)
+        self.fc_z = nn.Linear(z_dim, hidden, bias=False) if z_dim > 0 else None
+        self.fc_c = nn.ModuleList(nn.Linear(c_in, hidden) for _ in range(n_blocks))
+        self.blocks = nn.ModuleList(ResBlock(hidden) for _ in range(n_blocks))
+        self.fc_out = nn.Linear(hidden, out_dim)
+
+    def forward(self, p: torch.Tensor, c: torch.Tensor, z: torch.Tensor | None = None):
+        h = self.fc_p(p)
+        if self.fc_z is not None:
+            if z is None:
+                raise ValueError("this decoder needs a latent input z")
+            h = h + self.fc_z(z)
+        for fc_c, block in zip(self.fc_c, self.blocks, strict=True):
+            h = block(h + fc_c(c))
+        return self.fc_out(F.relu(h))
+
+    def project(self, p: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+        """Latent-independent terms (N, n_blocks, hidden): block 0 also holds Linear(p)."""
+        proj = torch.stack([fc(c) for fc in self.fc_c], dim=1)
+        proj[:, 0] += self.fc_p(p)
+        return proj
+
+    def run_projected(self, proj: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """Evaluate (N, S) latent samples z (N, S, latent) against `project`'s (N, K, H)
+        -> (N, S, out_dim). Identical maths to `forward` with p and c repeated S times."""
+        n, s, _ = z.shape
+        hidden = proj.shape[-1]
+        assert self.fc_z is not None
+        h = (z.reshape(n * s, -1) @ self.fc_z.weight.t()).view(n, s, hidden)
+        for i, block in enumerate(self.blocks):
+            h += proj[:, i : i + 1]
+            flat = h.view(n * s, hidden)
+            t = torch.addmm(block.fc0.bias, F.relu(flat), block.fc0.weight.t())
+            t.relu_()
+            flat.addmm_(t, block.fc1.weight.t()).add_(block.fc1.bias)
+        flat = F.relu(h.view(n * s, hidden))
+        return torch.addmm(self.fc_out.bias, flat, self.fc_out.weight.t()).view(n, s, -1)

@@ -1,0 +1,344 @@
+"""`vgiga train`: seeded, resumable training of a registered model on a dataset.
+
+Run directory:
+
+```
+RUN_DIR/
+  train_config.json     the TrainConfig (rebuilds the run)
+  metrics.csv           one row per epoch: train and validation loss terms, accuracy,
+                        precision, recall of the quality (threshold 0.5)
+  curves.png            the curves of metrics.csv
+  last/                 model version directory of the last finished epoch, plus
+                        optimizer.safetensors and trainer_state.json (for --resume)
+  best/                 model version directory of the best validation accuracy
+```
+
+Every file is written to a temporary name and renamed. All randomness is derived from
+(seed, epoch): a resumed run continues exactly as an uninterrupted one would.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from vgiga.checkpoint import CheckpointConfig, export_model
+from vgiga.config import ConfigError, ModelConfig, TrainConfig, from_dict, to_dict
+from vgiga.dataset import GraspDataset, read_dataset, split_rows
+from vgiga.models import GraspModel, build_model, default_config
+
+STATE = "trainer_state.json"
+OPTIM = "optimizer.safetensors"
+
+
+class Confusion:
+    """Running counts for accuracy / precision / recall of round(q) against 0/1 labels."""
+
+    def __init__(self) -> None:
+        self.tp = self.fp = self.tn = self.fn = 0
+
+    def add(self, prob: torch.Tensor, target: torch.Tensor) -> None:
+        pred = prob.detach().flatten() >= 0.5
+        t = target.detach().flatten() >= 0.5
+        self.tp += int((pred & t).sum())
+        self.fp += int((pred & ~t).sum())
+        self.tn += int((~pred & ~t).sum())
+        self.fn += int((~pred & t).sum())
+
+    def metrics(self, prefix: str) -> dict[str, float]:
+        n = self.tp + self.fp + self.tn + self.fn
+        return {
+            f"{prefix}acc": (self.tp + self.tn) / n if n else float("nan"),
+            f"{prefix}precision": self.tp / (self.tp + self.fp) if self.tp + self.fp else 0.0,
+            f"{prefix}recall": self.tp / (self.tp + self.fn) if self.tp + self.fn else 0.0,
+        }
+
+
+def pick_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def _to(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
+    return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+
+
+def _generator(device: torch.device, *seeds: int) -> torch.Generator:
+    g = torch.Generator(device=device)
+    g.manual_seed(int(np.random.SeedSequence(list(seeds)).generate_state(1)[0]))
+    return g
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _optimizer_tensors(opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], list]:
+    sd = opt.state_dict()
+    tensors = {}
+    for idx, state in sd["state"].items():
+        for key, val in state.items():
+            t = val if torch.is_tensor(val) else torch.tensor(val)
+            tensors[f"{idx}.{key}"] = t.detach().cpu().contiguous()
+    return tensors, sd["param_groups"]
+
+
+def _load_optimizer(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor],
+                    groups: list) -> None:
+    state: dict[int, dict[str, torch.Tensor]] = {}
+    for name, t in tensors.items():
+        idx, key = name.split(".", 1)
+        state.setdefault(int(idx), {})[key] = t
+    opt.load_state_dict({"state": state, "param_groups": groups})
+
+
+def evaluate(model: GraspModel, loader: DataLoader, device: torch.device, seed: int,
+             epoch: int) -> dict[str, float]:
+    """Validation: mean loss terms and the quality's accuracy / precision / recall."""
+    model.eval()
+    conf = Confusion()
+    sums: dict[str, float] = {}
+    n = 0
+    gen = _generator(device, seed, epoch, 2)
+    with torch.no_grad():
+        for batch in loader:
+            batch = _to(batch, device)
+            out = model.loss(batch, gen)
+            prob, target = model.eval_quality(batch, gen)
+            conf.add(prob, target)
+            b = batch["tsdf"].shape[0]
+            for k, v in out.terms.items():
+                sums[k] = sums.get(k, 0.0) + v * b
+            n += b
+    model.train()
+    res = {f"val_{k}": v / max(n, 1) for k, v in sums.items()}
+    res.update(conf.metrics("val_"))
+    return res
+
+
+def plot_curves(rows: list[dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    epochs = [r["epoch"] for r in rows]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for key in sorted(rows[-1]):
+        if key.startswith(("train_loss", "val_loss")):
+            axes[0].plot(epochs, [r.get(key, np.nan) for r in rows], marker="o", label=key)
+        elif key.endswith(("acc", "precision", "recall")):
+            axes[1].plot(epochs, [r.get(key, np.nan) for r in rows], marker="o", label=key)
+    axes[0].set(xlabel="epoch", ylabel="loss", title="losses")
+    axes[1].set(xlabel="epoch", ylabel="fraction", title="quality accuracy / precision / recall",
+                ylim=(0, 1.02))
+    for ax in axes:
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    plt.close(fig)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(buf.getvalue())
+    os.replace(tmp, path)
+
+
+def _write_metrics(rows: list[dict[str, Any]], path: Path) -> None:
+    keys: list[str] = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=keys)
+    w.writeheader()
+    w.writerows(rows)
+    _atomic_text(path, buf.getvalue())
+
+
+def _read_metrics(path: Path) -> list[dict[str, Any]]:
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        return [{k: (int(v) if k in ("epoch", "steps") else float(v)) for k, v in r.items()
+                 if v != ""} for r in csv.DictReader(f)]
+
+
+def train(cfg: TrainConfig, out: Path, resume: bool = False,
+          progress: bool = True) -> list[dict[str, Any]]:
+    """Train per `cfg` into run directory `out`; returns the per-epoch metric rows."""
+    out = Path(out)
+    cfg_path = out / "train_config.json"
+    start_epoch = 0
+    if resume:
+        if not cfg_path.is_file() or not (out / "last" / STATE).is_file():
+            raise FileNotFoundError(f"{out}: nothing to resume (no train_config.json or "
+                                    f"last/{STATE}); start without --resume")
+        saved = from_dict(TrainConfig, json.loads(cfg_path.read_text()))
+        if dataclasses.replace(saved, epochs=cfg.epochs) != cfg:
+            raise ConfigError(f"{out}: --resume with a different config than the run's "
+                              f"train_config.json (only --epochs may change)")
+    elif (out / "last").exists():
+        raise FileExistsError(f"{out} already holds a run; pass --resume or a new --out")
+    out.mkdir(parents=True, exist_ok=True)
+    _atomic_text(cfg_path, json.dumps(to_dict(cfg), indent=2) + "\n")
+
+    device = pick_device(cfg.device)
+    torch.manual_seed(cfg.seed)
+    model = build_model(cfg.model).to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    rows: list[dict[str, Any]] = []
+    best_acc = -1.0
+    if resume:
+        state = json.loads((out / "last" / STATE).read_text())
+        weights = load_file(str(out / "last" / "model.safetensors"))
+        model.load_state_dict({k: v.to(device) for k, v in weights.items()})
+        _load_optimizer(opt, load_file(str(out / "last" / OPTIM), device=str(device)),
+                        state["param_groups"])
+        start_epoch = int(state["epoch"])
+        best_acc = float(state["best_val_acc"])
+        rows = [r for r in _read_metrics(out / "metrics.csv") if r["epoch"] <= start_epoch]
+
+    arrays = read_dataset(Path(cfg.dataset), cfg.selection)
+    train_rows, val_rows = split_rows(arrays, cfg.val_fraction, cfg.seed)
+    train_ds = GraspDataset(arrays, train_rows, cfg.occ_points, cfg.seed, cfg.augment)
+    val_ds = GraspDataset(arrays, val_rows, cfg.occ_points, cfg.seed + 1, augment=False)
+    data_card = {
+        "dataset": str(Path(cfg.dataset).resolve()), "selection": cfg.selection,
+        "manifest": arrays.manifest, "scenes": len(arrays.scene_ids),
+        "train_grasp_points": int(train_rows.size), "val_grasp_points": int(val_rows.size),
+        "train_positives": int(arrays.label[train_rows].sum()),
+    }
+    pin = device.type == "cuda"
+    val_loader = DataLoader(val_ds, batch_size=cfg.batch_size, shuffle=False,
+                            num_workers=cfg.num_workers, pin_memory=pin)
+    drop_last = len(train_ds) >= cfg.batch_size
+    model.train()
+    for epoch in range(start_epoch, cfg.epochs):
+        t0 = time.time()
+        train_ds.set_epoch(epoch)
+        loader = DataLoader(train_ds, batch_size=cfg.batch_size, shuffle=True,
+                            drop_last=drop_last, num_workers=cfg.num_workers, pin_memory=pin,
+                            generator=_generator(torch.device("cpu"), cfg.seed, epoch, 0))
+        gen = _generator(device, cfg.seed, epoch, 1)
+        conf = Confusion()
+        sums: dict[str, float] = {}
+        steps = 0
+        total = len(loader) if cfg.max_steps_per_epoch is None else min(
+            len(loader), cfg.max_steps_per_epoch)
+        bar = tqdm(total=total, desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress,
+                   leave=False)
+        for batch in loader:
+            if steps >= total:
+                break
+            batch = _to(batch, device)
+            res = model.loss(batch, gen)
+            opt.zero_grad(set_to_none=True)
+            res.loss.backward()
+            opt.step()
+            conf.add(res.quality, res.target)
+            for k, v in res.terms.items():
+                sums[k] = sums.get(k, 0.0) + v
+            steps += 1
+            bar.update(1)
+            bar.set_postfix(loss=f"{res.terms['loss_all']:.3f}")
+        bar.close()
+        row: dict[str, Any] = {"epoch": epoch + 1, "steps": steps}
+        row.update({f"train_{k}": v / max(steps, 1) for k, v in sums.items()})
+        row.update(conf.metrics("train_"))
+        if len(val_ds):
+            row.update(evaluate(model, val_loader, device, cfg.seed, epoch))
+        row["seconds"] = round(time.time() - t0, 2)
+        rows.append(row)
+        score = row.get("val_acc", row["train_acc"])
+        improved = bool(np.isfinite(score) and score > best_acc)
+        if improved:
+            best_acc = float(score)
+        card = {"training_data": data_card, "train_config": to_dict(cfg),
+                "metrics": {"epoch": epoch + 1, **{k: v for k, v in row.items()
+                                                    if k not in ("epoch",)},
+                            "best_val_acc": best_acc}}
+        ckpt = CheckpointConfig(cfg.model)
+        tensors, groups = _optimizer_tensors(opt)
+        state = {"epoch": epoch + 1, "best_val_acc": best_acc, "param_groups": groups}
+
+        def extra(d: Path, tensors=tensors, state=state) -> None:
+            save_file(tensors, str(d / OPTIM))
+            (d / STATE).write_text(json.dumps(state, indent=1))
+
+        export_model(model, ckpt, out / "last", {**card, "name": out.name,
+                                                   "version": f"epoch-{epoch + 1}"},
+                     extra_writer=extra)
+        if improved:
+            export_model(model, ckpt, out / "best", {**card, "name": out.name,
+                                                       "version": f"epoch-{epoch + 1}"})
+        _write_metrics(rows, out / "metrics.csv")
+        plot_curves(rows, out / "curves.png")
+        if progress:
+            shown = {k: round(v, 4) for k, v in row.items() if isinstance(v, float)}
+            print(f"epoch {epoch + 1}: {shown}", flush=True)
+    return rows
+
+
+def _parse_overrides(items: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected KEY=VALUE")
+        key, val = item.split("=", 1)
+        try:
+            out[key] = json.loads(val)
+        except json.JSONDecodeError:
+            out[key] = val
+    return out
+
+
+def build_train_config(args: Any) -> TrainConfig:
+    """TrainConfig from the CLI arguments (unset flags keep the defaults)."""
+    mcfg = default_config(args.model)
+    overrides = _parse_overrides(args.set)
+    if overrides:
+        mcfg = from_dict(ModelConfig, {**to_dict(mcfg), **overrides})
+    base = TrainConfig(dataset=str(args.dataset), model=mcfg)
+    fields = {"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr,
+              "seed": args.seed, "val_fraction": args.val_fraction,
+              "selection": args.selection, "device": args.device,
+              "max_steps_per_epoch": args.max_steps_per_epoch}
+    cfg = dataclasses.replace(base, **{k: v for k, v in fields.items() if v is not None},
+                              augment=bool(args.augment))
+    cfg.validate()
+    return cfg
+
+
+def train_command(args: Any) -> int:
+    import sys
+
+    from vgiga.dataset import DatasetError
+    from vgiga.models import UnknownModelError
+
+    try:
+        cfg = build_train_config(args)
+        if args.resume:
+            saved = from_dict(TrainConfig, json.loads(
+                (Path(args.out) / "train_config.json").read_text()))
+            cfg = dataclasses.replace(saved, epochs=args.epochs or saved.epochs)
+        train(cfg, Path(args.out), resume=args.resume)
+    except (ConfigError, UnknownModelError, DatasetError, FileExistsError,
+            FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
