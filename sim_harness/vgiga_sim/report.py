@@ -132,9 +132,29 @@ def draw_grasps(ax: plt.Axes, rgb: np.ndarray, K: np.ndarray, T_cam_world: np.nd
         color = "red" if is_chosen else cmap(float(qualities[i]))
         for s in segs:
             ax.plot(s[:, 0], s[:, 1], color=color, linewidth=2.2 if is_chosen else 0.9)
-    ax.set_xlim(0, rgb.shape[1])
-    ax.set_ylim(rgb.shape[0], 0)
+    x0, y0, x1, y1 = _crop_box(rgb.shape, K, T_cam_world, positions)
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y1, y0)
     ax.set_axis_off()
+
+
+def _crop_box(shape: tuple[int, ...], K: np.ndarray, T_cam_world: np.ndarray,
+              positions: np.ndarray, margin: float = 0.06) -> tuple[float, float, float, float]:
+    """Pixel box (x0, y0, x1, y1) around the table's middle and the grasps: the workspace
+    is small in a 640x480 view from 0.6 m, so the picture zooms onto what matters."""
+    lo, hi = np.array([0.06, 0.06, grid.TABLE_HEIGHT]), np.array([0.24, 0.24, 0.16])
+    if len(positions):
+        lo = np.minimum(lo, np.min(positions, axis=0) - margin)
+        hi = np.maximum(hi, np.max(positions, axis=0) + margin)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                        for z in (lo[2], hi[2])])
+    uv = project(corners, K, T_cam_world)
+    uv = uv[np.isfinite(uv).all(axis=1)]
+    if len(uv) == 0:
+        return 0.0, 0.0, float(shape[1]), float(shape[0])
+    x0, y0 = np.clip(uv.min(axis=0), 0, None)
+    x1, y1 = np.minimum(uv.max(axis=0), [shape[1], shape[0]])
+    return float(x0), float(y0), float(x1), float(y1)
 
 
 def figure_grid(snapshots: Mapping[str, Sequence[Path]], path: Path) -> Path | None:
@@ -273,8 +293,11 @@ def write_report(out: Path) -> Path:
             lines.append(f"| {m} | {', '.join(map(str, s['versions']))} | "
                          f"{s['latency_ms_mean']:.1f} | {s['end_reasons']} |")
         parts.append("## Runs\n\n" + "\n".join(lines) + "\n")
-    snapshots = {p.name: sorted(p.glob("*.npz")) for p in sorted((out / "figures").glob("*"))
-                 if p.is_dir()}
+    order = list(summary) if summary_path.exists() else []
+    folders = sorted((p for p in (out / "figures").glob("*") if p.is_dir()),
+                     key=lambda p: (order.index(p.name) if p.name in order else len(order),
+                                    p.name))
+    snapshots = {p.name: sorted(p.glob("*.npz")) for p in folders}
     fig = figure_grid(snapshots, out / "grasps.png") if snapshots else None
     if fig is not None:
         parts.append(f"## Returned grasps (Fig. 5 style)\n\n![grasps]({fig.name})\n")

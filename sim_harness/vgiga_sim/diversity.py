@@ -1,0 +1,267 @@
+"""Grasp diversity, measured against ground truth from dense sampling in the simulator.
+
+On a fixed set of test scenes (seeded, the same for every model):
+1. ground truth: grasp points sampled exactly as data generation does (6 random views,
+   the 120^3 cloud, a depth along the normal), every distinct yaw tried from the scene's
+   snapshot (remove=False, allow_contact=False); every successful (point, yaw) is a
+   ground-truth successful grasp. Cached under `out/gt/` so reruns and other models
+   reuse it.
+2. the model: one detect request per scene on the single noisy side view; each returned
+   grasp is executed from the same snapshot (allow_contact=True, as in evaluation).
+3. per model, averaged over scenes: coverage (fraction of ground-truth grasps with a
+   returned grasp within 2 cm and 30 degrees, the 180-degree flip about the approach axis
+   counting as the same grasp), precision (simulated success rate of the top-k returned
+   grasps), distinct grasps after pose NMS (3 cm, 30 degrees), the rotation spread of the
+   samples that share a grasp centre, and the success-coverage curve over k.
+4. a temperature sweep: the same at each sampling temperature, for the diversity/quality
+   trade-off plot.
+
+Frames and units: world frame of `vgiga_proto.grid` (metres, quaternions x, y, z, w).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+from tqdm import tqdm
+
+from vgiga_client import Client
+from vgiga_sim import camera, datagen, metrics, report, tsdf
+from vgiga_sim.evaluate import (
+    RETRYABLE,
+    ModelRef,
+    RunSettings,
+    atomic_write,
+    derive_seed,
+    resolve_models,
+    retry_call,
+)
+from vgiga_sim.gripper import Outcome
+from vgiga_sim.scenes import generate_scene
+from vgiga_sim.transform import Transform
+from vgiga_sim.world import World
+
+
+@dataclass
+class DiversityConfig(RunSettings):
+    """A diversity run; saved in `out/diversity.json`. `temperature` (None = the server's
+    default) is the main measurement; `temperatures` lists the sweep (may be empty).
+    Distances in metres, angles in degrees."""
+
+    scenes: int = 5
+    scene_seed: int = 1000
+    gt_points: int = 120
+    max_grasps: int = 64
+    temperatures: list[float] = field(default_factory=lambda: [0.0, 0.5, 1.0, 1.5, 2.0])
+    top_k: int = 5
+    cover_dist: float = 0.02
+    cover_angle_deg: float = 30.0
+    nms_dist: float = 0.03
+    nms_angle_deg: float = 30.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in ("scenes", "gt_points", "max_grasps", "top_k"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if any(t < 0 for t in self.temperatures):
+            raise ValueError(f"temperatures must be >= 0, got {self.temperatures}")
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """Successful grasps of one scene: positions (N, 3) m and orientations (N, 4)."""
+
+    positions: np.ndarray
+    quats: np.ndarray
+    points_tried: int
+
+
+def ground_truth(scene: datagen.PreparedScene, rng: np.random.Generator, points: int
+                 ) -> GroundTruth:
+    """Dense ground truth with the data-generation machinery: `points` grasp points from
+    the 6-view cloud, every distinct yaw of each tried; keep every success."""
+    intr = camera.CameraIntrinsic()
+    views = camera.datagen_views(rng, datagen.SAMPLING_VIEWS)
+    scene.world.restore_state(scene.state_id)
+    volumes, _ = tsdf.observe(scene.world.client, views, resolutions=(tsdf.CLOUD_RESOLUTION,),
+                              intr=intr)
+    cloud = volumes[0].get_cloud()
+    positions, base_quats = datagen.sample_grasp_points(cloud, rng, points)
+    pos, quats = [], []
+    for p, q in zip(positions, base_quats, strict=True):
+        sweep = datagen.label_grasp_point(scene, p, q)
+        for k in np.flatnonzero(sweep.outcomes == Outcome.SUCCESS):
+            rot = Rotation.from_quat(q) * Rotation.from_rotvec([0.0, 0.0, datagen.YAWS[k]])
+            pos.append(p)
+            quats.append(rot.as_quat())
+    return GroundTruth(np.asarray(pos, dtype=np.float64).reshape(-1, 3),
+                       np.asarray(quats, dtype=np.float64).reshape(-1, 4), points)
+
+
+def simulate(scene: datagen.PreparedScene, positions: np.ndarray, quats: np.ndarray
+             ) -> np.ndarray:
+    """Success (bool per grasp) of each grasp executed alone from the scene's snapshot,
+    as evaluation executes them (allow_contact=True), nothing removed."""
+    ok = np.zeros(len(positions), dtype=bool)
+    for i, (p, q) in enumerate(zip(positions, quats, strict=True)):
+        scene.world.restore_state(scene.state_id)
+        ok[i] = scene.gripper.execute(Transform.from_pose(p, q), allow_contact=True).success
+    scene.world.restore_state(scene.state_id)
+    return ok
+
+
+def _grasp_arrays(grasps: list[Any]) -> dict[str, np.ndarray]:
+    return {
+        "positions": np.array([g.position for g in grasps], dtype=np.float64).reshape(-1, 3),
+        "quats": np.array([g.orientation for g in grasps], dtype=np.float64).reshape(-1, 4),
+        "quality": np.array([g.quality for g in grasps], dtype=np.float64),
+        "centres": np.array([g.center for g in grasps], dtype=np.int64).reshape(-1, 3),
+    }
+
+
+def measure(cfg: DiversityConfig, gt: GroundTruth, g: dict[str, np.ndarray],
+            success: np.ndarray, with_curve: bool) -> dict[str, Any]:
+    """Metrics of one returned grasp set (ranked best first) against one scene's truth.
+    `success` holds the simulated outcome of the first len(success) grasps."""
+    n = len(g["positions"])
+    k = min(cfg.top_k, n)
+    m: dict[str, Any] = {
+        "returned": n,
+        "coverage": metrics.coverage(gt.positions, gt.quats, g["positions"], g["quats"],
+                                     cfg.cover_dist, cfg.cover_angle_deg),
+        "precision": float(success[:k].mean()) if k else 0.0,
+        "distinct": len(metrics.pose_nms(g["positions"], g["quats"], g["quality"],
+                                         cfg.nms_dist, cfg.nms_angle_deg)),
+        "spread_deg": metrics.spread_at_centres(g["centres"], g["quats"])["mean_deg"],
+    }
+    if with_curve:
+        m["curve"] = metrics.success_coverage_curve(
+            gt.positions, gt.quats, g["positions"], g["quats"], success,
+            cfg.cover_dist, cfg.cover_angle_deg)
+    return m
+
+
+def _mean_curve(curves: list[dict[str, list[float]]]) -> dict[str, list[float]]:
+    """Average the per-scene curves at each k over the scenes that returned >= k grasps."""
+    k_max = max((len(c["k"]) for c in curves), default=0)
+    out: dict[str, list[float]] = {"k": [], "coverage": [], "success": []}
+    for k in range(1, k_max + 1):
+        having = [c for c in curves if len(c["k"]) >= k]
+        out["k"].append(k)
+        out["coverage"].append(float(np.mean([c["coverage"][k - 1] for c in having])))
+        out["success"].append(float(np.mean([c["success"][k - 1] for c in having])))
+    return out
+
+
+def _aggregate(per_scene: list[dict[str, Any]]) -> dict[str, Any]:
+    keys = ("returned", "coverage", "precision", "distinct", "spread_deg")
+    agg = {k: float(np.mean([m[k] for m in per_scene])) for k in keys}
+    if all("curve" in m for m in per_scene):
+        agg["curve"] = _mean_curve([m["curve"] for m in per_scene])
+    return agg
+
+
+def _load_or_make_gt(cfg: DiversityConfig, out: Path, index: int, seed: int,
+                     scene: datagen.PreparedScene) -> GroundTruth:
+    path = out / "gt" / f"{cfg.scene}-{seed}-{cfg.gt_points}.npz"
+    if path.exists():
+        with np.load(path) as z:
+            return GroundTruth(z["positions"], z["quats"], int(z["points_tried"]))
+    gt = ground_truth(scene, np.random.default_rng(derive_seed(seed, index, 11)), cfg.gt_points)
+    buf = io.BytesIO()
+    np.savez_compressed(buf, positions=gt.positions, quats=gt.quats,
+                        points_tried=gt.points_tried)
+    atomic_write(path, buf.getvalue())
+    return gt
+
+
+def run_diversity(config: DiversityConfig | dict[str, Any]) -> dict[str, Any]:
+    """Run the diversity measurement; write and return `out/diversity.json`'s content and
+    rebuild `out/report.md`."""
+    cfg = config if isinstance(config, DiversityConfig) else DiversityConfig.from_dict(config)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    models = resolve_models(cfg)
+    temps = [cfg.temperature, *[t for t in cfg.temperatures if t != cfg.temperature]]
+    options = {k: getattr(cfg, k) for k in ("num_samples", "min_quality")
+               if getattr(cfg, k) is not None}
+    intr, side = camera.CameraIntrinsic(), camera.eval_side_view()
+    per_scene: dict[str, dict[Any, list[dict[str, Any]]]] = {m.label: {} for m in models}
+    scenes, gt_total = [], 0
+    bar = tqdm(total=cfg.scenes * len(models) * len(temps), unit="request",
+               desc="diversity", disable=not cfg.progress, file=sys.stderr)
+    with World(0) as world, Client(cfg.server, transport=cfg.transport,
+                                   timeout=cfg.request_timeout_s) as client:
+        for index in range(cfg.scenes):
+            seed = derive_seed(cfg.scene_seed, index, 10)
+            spec = generate_scene(world, cfg.scene, cfg.num_objects, seed, cfg.object_set)
+            scene = datagen.prepare_scene(world)
+            try:
+                gt = _load_or_make_gt(cfg, out, index, seed, scene)
+                gt_total += len(gt.positions)
+                world.restore_state(scene.state_id)
+                volumes, _ = tsdf.observe(world.client, [side], noise=cfg.noise, intr=intr,
+                                          rng=np.random.default_rng(derive_seed(seed, index, 12)))
+                volume = volumes[0].get_grid()
+                scenes.append({"seed": seed, "objects": len(spec.objects),
+                               "gt": len(gt.positions), "gt_points": gt.points_tried})
+                for model in models:
+                    for t in temps:
+                        extra = dict(options) if t is None else {**options, "temperature": t}
+                        resp = _detect(cfg, client, model, volume, derive_seed(seed, index, 13),
+                                       extra)
+                        g = _grasp_arrays(list(resp.grasps))
+                        main = t == cfg.temperature
+                        upto = len(g["positions"]) if main else min(cfg.top_k, len(g["positions"]))
+                        success = simulate(scene, g["positions"][:upto], g["quats"][:upto])
+                        key = "main" if main else t
+                        per_scene[model.label].setdefault(key, []).append(
+                            measure(cfg, gt, g, success, with_curve=main))
+                        bar.update(1)
+            finally:
+                scene.release()
+    bar.close()
+    result: dict[str, Any] = {
+        "config": cfg.to_dict(), "scenes": scenes, "gt_total": gt_total,
+        "models": {label: {**_aggregate(d["main"]), "per_scene": d["main"]}
+                   for label, d in per_scene.items()},
+        "sweep": {},
+    }
+    for label, d in per_scene.items():
+        points = []
+        for t in cfg.temperatures:
+            key = "main" if t == cfg.temperature else t
+            agg = _aggregate(d[key])
+            agg.pop("curve", None)
+            points.append({"temperature": t, **agg})
+        if points:
+            result["sweep"][label] = points
+    atomic_write(out / "diversity.json", json.dumps(result, indent=2))
+    report.write_report(out)
+    return result
+
+
+def _detect(cfg: DiversityConfig, client: Client, model: ModelRef, volume: np.ndarray,
+            seed: int, options: dict[str, Any]) -> Any:
+    return retry_call(
+        lambda: client.detect(volume, model=model.name, version=model.version, seed=seed,
+                              max_grasps=cfg.max_grasps, **options),
+        initial_s=cfg.retry_initial_s, max_s=cfg.retry_max_s, budget_s=cfg.retry_budget_s,
+        retryable=RETRYABLE)
+
+
+def format_diversity(result: dict[str, Any]) -> str:
+    """One line per model: coverage, precision, distinct grasps, spread."""
+    k = result["config"]["top_k"]
+    return "\n".join(
+        f"{label}: coverage {m['coverage']:.3f}, precision@{k} {m['precision']:.3f}, "
+        f"distinct {m['distinct']:.1f} of {m['returned']:.1f}, spread {m['spread_deg']:.1f}°"
+        for label, m in result["models"].items())

@@ -1,0 +1,112 @@
+"""Arguments and handlers of `vgiga evaluate` and `vgiga diversity`.
+
+Argparse only at import time (the CLI builds every parser on each call); the benchmark
+modules are imported when a handler runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def _add_server_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--server", required=True,
+                   help="server address: http://HOST:PORT for REST, HOST:PORT with --grpc")
+    p.add_argument("--grpc", action="store_true", help="talk gRPC instead of REST")
+    p.add_argument("--scene", default="pile", choices=["pile", "packed"], help="scene kind")
+    p.add_argument("--objects", default=None, metavar="SET",
+                   help="object set; unset = the scene kind's test set (e.g. pile/test)")
+    p.add_argument("--model", action="append", default=[], metavar="NAME[:VERSION]",
+                   help="model to evaluate; repeat for several; none = the server's "
+                        "default model, latest version")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--noise", default="dex", help="depth noise: dex, trans, norm or none")
+    p.add_argument("--num-objects", type=int, default=5, help="objects per scene")
+    p.add_argument("--num-samples", type=int, default=None,
+                   help="latent samples per grasp centre; unset = the server's default")
+    p.add_argument("--min-quality", type=float, default=None,
+                   help="drop grasps below this predicted quality; unset = the server's default")
+    p.add_argument("--temperature", type=float, default=None,
+                   help="latent sampling temperature; unset = the server's default")
+    p.add_argument("--retry-budget", type=float, default=60.0, metavar="S",
+                   help="seconds to keep retrying a request while the server is down")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def add_evaluate_arguments(p: argparse.ArgumentParser) -> None:
+    _add_server_arguments(p)
+    p.add_argument("--rounds", type=int, default=100, help="rounds per seed")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="run seeds")
+    p.add_argument("--workers", type=int, default=1,
+                   help="worker processes, each with its own simulator and client")
+    p.add_argument("--max-grasps", type=int, default=None,
+                   help="grasps the server returns per request; unset = the server's default")
+    p.add_argument("--figure-steps", type=int, default=3,
+                   help="steps of the first round to draw with their grasps (0 = none)")
+    p.add_argument("--report-only", action="store_true",
+                   help="rebuild summary, table and report from DIR without running rounds")
+
+
+def add_diversity_arguments(p: argparse.ArgumentParser) -> None:
+    _add_server_arguments(p)
+    p.add_argument("--scenes", type=int, default=5, help="test scenes")
+    p.add_argument("--scene-seed", type=int, default=1000, help="seed of the test scenes")
+    p.add_argument("--gt-points", type=int, default=120,
+                   help="grasp points sampled per scene for the ground truth (x 6 yaws)")
+    p.add_argument("--max-grasps", type=int, default=64, help="grasps requested per scene")
+    p.add_argument("--top-k", type=int, default=5, help="k of precision@k")
+    p.add_argument("--temperatures", type=float, nargs="*", default=[0.0, 0.5, 1.0, 1.5, 2.0],
+                   help="temperature sweep for the trade-off plot (none: no sweep)")
+
+
+def _common(args: argparse.Namespace) -> dict:
+    d = {"server": args.server, "out": args.out, "transport": "grpc" if args.grpc else "rest",
+         "scene": args.scene, "object_set": args.objects, "models": args.model,
+         "noise": args.noise, "num_objects": args.num_objects, "num_samples": args.num_samples,
+         "min_quality": args.min_quality, "temperature": args.temperature,
+         "max_grasps": args.max_grasps, "retry_budget_s": args.retry_budget,
+         "progress": not args.no_progress}
+    return d
+
+
+def evaluate_command(args: argparse.Namespace) -> int:
+    from vgiga_sim import evaluate
+
+    try:
+        cfg = evaluate.EvalConfig.from_dict({
+            **_common(args), "rounds": args.rounds, "seeds": args.seeds,
+            "workers": args.workers, "figure_steps": args.figure_steps})
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        summary = (evaluate.rebuild_report(cfg) if args.report_only
+                   else evaluate.run_evaluation(cfg))
+    except evaluate.EvaluationError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print(evaluate.format_summary(summary))
+    print(f"results in {args.out} (summary.json, table.md, report.md)")
+    return 0
+
+
+def diversity_command(args: argparse.Namespace) -> int:
+    from vgiga_sim import diversity, evaluate
+
+    try:
+        cfg = diversity.DiversityConfig.from_dict({
+            **_common(args), "scenes": args.scenes, "scene_seed": args.scene_seed,
+            "gt_points": args.gt_points, "top_k": args.top_k,
+            "temperatures": args.temperatures})
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        result = diversity.run_diversity(cfg)
+    except evaluate.EvaluationError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print(diversity.format_diversity(result))
+    print(f"results in {args.out} (diversity.json, report.md)")
+    return 0
