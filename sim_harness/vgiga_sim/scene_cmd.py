@@ -19,6 +19,7 @@ from vgiga_sim.camera import (
     eval_side_view,
     render,
 )
+from vgiga_sim.noise import apply_noise
 from vgiga_sim.scenes import SceneSpec, build_scene, generate_scene
 from vgiga_sim.transform import Transform
 from vgiga_sim.tsdf import observe
@@ -60,6 +61,7 @@ def save_picture(path: Path, rgb: np.ndarray) -> None:
 def scene_command(args: argparse.Namespace) -> int:
     try:
         views = parse_views(args.views)
+        apply_noise(np.zeros((1, 1), np.float32), args.noise, np.random.default_rng(0))
         spec_in = SceneSpec.load(args.from_spec) if args.from_spec else None
     except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -80,12 +82,8 @@ def scene_command(args: argparse.Namespace) -> int:
             return 2
         timings["build"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        try:
-            (volume,), _ = observe(world.client, views, noise=args.noise,
-                                   rng=np.random.default_rng(args.seed))
-        except ValueError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return 2
+        (volume,), _ = observe(world.client, views, noise=args.noise,
+                               rng=np.random.default_rng(args.seed))
         values = volume.get_grid()
         timings["render+fuse"] = time.perf_counter() - t0
         _, rgb = render(world.client, CameraIntrinsic(), PICTURE_VIEW, rgb=True)

@@ -1,0 +1,117 @@
+"""Object sets: registry, disjoint splits, sizes, user folders, load errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vgiga_sim.objects import (
+    ObjectLoadError,
+    ObjectModel,
+    get_object_set,
+    list_object_sets,
+    mesh_bounds,
+)
+from vgiga_sim.scenes import generate_scene
+from vgiga_sim.transform import Transform
+from vgiga_sim.world import World
+
+CUBE_OBJ = """v -0.02 -0.02 -0.02
+v 0.02 -0.02 -0.02
+v 0.02 0.02 -0.02
+v -0.02 0.02 -0.02
+v -0.02 -0.02 0.02
+v 0.02 -0.02 0.02
+v 0.02 0.02 0.02
+v -0.02 0.02 0.02
+f 1 3 2
+f 1 4 3
+f 5 6 7
+f 5 7 8
+f 1 2 6
+f 1 6 5
+f 2 3 7
+f 2 7 6
+f 3 4 8
+f 3 8 7
+f 4 1 5
+f 4 5 8
+"""
+
+URDF = """<robot name="cube"><link name="cube">
+  <inertial><mass value="0.1"/><inertia ixx="1e-4" ixy="0" ixz="0" iyy="1e-4" iyz="0"
+    izz="1e-4"/></inertial>
+  <visual><origin xyz="0 0 0.01"/><geometry><mesh filename="cube.obj" scale="1.5 1.5 1.5"/>
+    </geometry></visual>
+  <collision><origin xyz="0 0 0.01"/><geometry><mesh filename="cube.obj"
+    scale="1.5 1.5 1.5"/></geometry></collision>
+</link></robot>
+"""
+
+
+def _sources(name: str) -> set[str]:
+    return {m.source for m in get_object_set(name).models}
+
+
+@pytest.mark.parametrize("kind", ["pile", "packed"])
+def test_sim_train_and_test_splits_are_disjoint(kind: str) -> None:
+    train, test = _sources(f"{kind}/train"), _sources(f"{kind}/test")
+    assert train and test
+    assert not train & test
+
+
+def test_sim_registry_names_and_unknown_set() -> None:
+    names = list_object_sets()
+    assert {"pile/train", "pile/test", "packed/train", "packed/test", "blocks",
+            "primitives"} <= set(names)
+    with pytest.raises(KeyError, match="pile/train"):
+        get_object_set("no/such/set")
+
+
+@pytest.mark.parametrize("name", ["pile/test", "packed/test", "blocks"])
+def test_sim_built_in_objects_fit_the_gripper(name: str) -> None:
+    """Most objects' shortest horizontal extent fits the 8 cm hand at full scale."""
+    smallest_sides = []
+    for model in get_object_set(name).models:
+        lo, hi = mesh_bounds(model.mesh_file())
+        extent = (hi - lo) * model.mesh_scale(model.base_scale)
+        smallest_sides.append(np.sort(extent)[:2].max())
+    assert np.mean(np.array(smallest_sides) < 0.08) > 0.9
+
+
+def test_sim_every_registered_set_loads_into_a_world() -> None:
+    with World() as world:
+        for name in list_object_sets():
+            for model in get_object_set(name).models[:3]:
+                inst = world.add_object(model, model.base_scale,
+                                        Transform.from_translation([0.15, 0.15, 0.15]))
+                world.remove_object(inst.body)
+
+
+def test_sim_a_user_folder_is_an_object_set(tmp_path) -> None:
+    (tmp_path / "cube.obj").write_text(CUBE_OBJ)
+    (tmp_path / "cube_urdf.urdf").write_text(URDF)
+    objects = get_object_set(str(tmp_path))
+    assert sorted(m.name for m in objects.models) == ["cube", "cube_urdf"]
+    urdf = next(m for m in objects.models if m.is_urdf)
+    assert urdf.mesh_file() == (tmp_path / "cube.obj").resolve()
+    np.testing.assert_allclose(urdf.mesh_scale(2.0), [3.0, 3.0, 3.0])
+    with World() as world:
+        spec = generate_scene(world, "packed", 2, 0, str(tmp_path))
+        assert spec.object_set == str(tmp_path)
+        assert len(spec.objects) >= 1
+
+
+def test_sim_a_broken_mesh_is_named_in_the_error(tmp_path) -> None:
+    bad = tmp_path / "broken.obj"
+    bad.write_text("this is not a mesh\n")
+    with pytest.raises(ObjectLoadError, match=r"broken\.obj"):
+        get_object_set(str(tmp_path))
+    missing = ObjectModel("ghost", str(tmp_path / "ghost.obj"))
+    with World() as world, pytest.raises(ObjectLoadError, match=r"ghost\.obj"):
+        world.add_object(missing, 1.0, Transform.identity())
+
+
+def test_sim_an_empty_folder_is_an_error(tmp_path) -> None:
+    with pytest.raises(ObjectLoadError, match=r"no \.urdf or \.obj"):
+        get_object_set(str(tmp_path))
