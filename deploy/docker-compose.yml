@@ -8,7 +8,7 @@
 # Knobs (environment or a deploy/.env file), with their defaults:
 #   VGIGA_MODELS_DIR=../models  model repository on the host (models/<name>/<version>/)
 #   VGIGA_CONTROL_TOKEN=        token for POST /models/<name>/reload (empty: reload off)
-#   VGIGA_EVAL_SCENE=pile  VGIGA_EVAL_ROUNDS=20  VGIGA_EVAL_SEED=0  VGIGA_EVAL_TRANSPORT=grpc
+#   VGIGA_EVAL_SCENE=pile  VGIGA_EVAL_ROUNDS=20  VGIGA_EVAL_SEED=0  (over gRPC, via the proxy)
 #   VGIGA_UID=1000  VGIGA_GID=1000  the user the evaluation writes the report as
 #   VGIGA_HTTP_PUBLISH=8000  VGIGA_GRPC_PUBLISH=50051  host ports of the proxy
 #   TORCH_INDEX_URL, TORCH_VERSION  build arguments of the service image (CUDA torch)
@@ -69,7 +69,8 @@ services:
     build:
       context: ..
       dockerfile: deploy/harness.Dockerfile
-    # Starts the benchmark once a replica is ready through the proxy (model loaded).
+    # Starts the benchmark once a replica is ready through the proxy (model loaded). gRPC,
+    # so that the proxy's per-request balancing over the replicas is what gets measured.
     command:
       - python
       - deploy/probe.py
@@ -80,9 +81,8 @@ services:
       - vgiga
       - evaluate
       - --server
-      - ${VGIGA_EVAL_SERVER:-http://proxy:8000}
-      - --transport
-      - ${VGIGA_EVAL_TRANSPORT:-grpc}
+      - proxy:50051
+      - --grpc
       - --scene
       - ${VGIGA_EVAL_SCENE:-pile}
       - --rounds

@@ -287,7 +287,8 @@ def test_compose_evaluation_writes_its_report(topology: Topology) -> None:
         assert (out / name).is_file(), f"no {name} in the report folder"
     config = json.loads((out / "config.json").read_text())
     assert config["rounds"] == 1 and config["seeds"] == [0]
-    assert config["scene"] == "pile"
+    assert config["scene"] == "pile" and config["transport"] == "grpc"
+    assert config["server"] == f"127.0.0.1:{topology.proxy_grpc}"
     rounds = list((out / "rounds").rglob("*.json"))
     assert len(rounds) == 1
     summary = json.loads((out / "summary.json").read_text())
