@@ -276,11 +276,11 @@ def request_from_json(body: Any) -> DetectRequest:
     """A parsed JSON body: {"tsdf": {"shape", "dtype", "data" (base64)}, ...fields}."""
     if not isinstance(body, dict):
         raise invalid("body", f"must be a JSON object, got {type(body).__name__}")
+    fields = parse_fields({k: v for k, v in body.items() if k != "tsdf"}, from_text=False)
     if "tsdf" not in body:
         raise invalid("tsdf", "is required: {\"shape\": [40, 40, 40], \"dtype\": \"float32\", "
                       "\"data\": base64 of little-endian float32}")
     tsdf = body["tsdf"]
-    fields = parse_fields({k: v for k, v in body.items() if k != "tsdf"}, from_text=False)
     if not isinstance(tsdf, dict) or not {"shape", "dtype", "data"} <= set(tsdf):
         raise invalid("tsdf", "must be an object with shape, dtype and data")
     extra = set(tsdf) - {"shape", "dtype", "data"}

@@ -102,12 +102,20 @@ class InferenceEngine:
                 raise ServiceError(ErrorKind.UNAVAILABLE, "the server is shutting down; retry "
                                    "on another replica", retry_after=1.0)
             if len(self._queue) >= self.max_queue:
+                self._purge()
+            if len(self._queue) >= self.max_queue:
                 raise ServiceError(ErrorKind.UNAVAILABLE, f"overloaded: {len(self._queue)} "
                                    f"requests queued (limit {self.max_queue}); retry later",
                                    retry_after=1.0)
             self._queue.append(job)
             self._cond.notify()
         return job.future
+
+    def _purge(self) -> None:
+        """Drop queued jobs whose callers gave up, so they hold no queue slot (lock held)."""
+        live = [j for j in self._queue if not j.future.cancelled()]
+        self._queue.clear()
+        self._queue.extend(live)
 
     async def run(self, entry: LoadedVersion, volume: TsdfVolume, params: DetectParams,
                   deadline: float | None) -> EngineResult:

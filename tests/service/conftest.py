@@ -1,4 +1,4 @@
-"""Module-scoped fixtures: a model repository and one server per test module."""
+"""Fixtures: one model repository per session (read-only), one server per test module."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from serverproc import Server, demo_grid, start_server, write_version
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def repo(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """models/vgiga/1 (stochastic, no width) and models/giga/1 (deterministic, width)."""
     root = tmp_path_factory.mktemp("models")
@@ -27,6 +27,6 @@ def server(repo: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Ser
     s.stop()
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def tsdf() -> np.ndarray:
     return demo_grid()

@@ -1,0 +1,283 @@
+"""Every row of the error table (docs/api.md) on both transports, with the same code,
+message and field; after each, the server answers the next good request."""
+
+from __future__ import annotations
+
+import base64
+import gzip
+import json
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import grpc
+import httpx
+import numpy as np
+import pytest
+from serverproc import FAST, Server, start_server
+
+from vgiga_client import Client, DeadlineExceeded, InvalidRequest, NotFound, Unavailable
+from vgiga_proto import oip_pb2, oip_pb2_grpc, vgiga_pb2, vgiga_pb2_grpc
+
+MAX_BODY = 400_000  # fits the JSON of one grid (about 341 kB), not 500 kB of bytes
+
+
+@pytest.fixture(scope="module")
+def server(repo: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    s = start_server(repo, tmp_path_factory.mktemp("log") / "server.log", "--max-body-bytes",
+                     str(MAX_BODY), "--max-queue", "1", "--workers", "1", "--max-batch", "1")
+    yield s
+    s.stop()
+
+
+@pytest.fixture(scope="module")
+def channel(server: Server) -> Iterator[grpc.Channel]:
+    with grpc.insecure_channel(server.grpc.removeprefix("grpc://")) as ch:
+        yield ch
+
+
+@pytest.fixture(autouse=True)
+def still_serving(server: Server, channel: grpc.Channel, tsdf: np.ndarray) -> Iterator[None]:
+    yield
+    assert server.alive()
+    cheap = {"num_samples": 1, "max_grasps": 1, "min_quality": 0.0}
+    r = httpx.post(f"{server.url}/detect", params={k: str(v) for k, v in cheap.items()},
+                   content=tsdf.tobytes(), headers={"Content-Type": "application/octet-stream"},
+                   timeout=60)
+    assert r.status_code == 200, r.text
+    resp = vgiga_pb2_grpc.GraspDetectionStub(channel).Detect(
+        _proto(tsdf.tobytes(), **cheap), timeout=60)
+    assert len(resp.grasps) == 1
+
+
+def _proto(data: bytes, shape: list[int] | None = None, dtype: str = "float32",
+           **fields: object) -> vgiga_pb2.DetectRequest:
+    req = vgiga_pb2.DetectRequest(tsdf=vgiga_pb2.Tsdf(shape=shape or [40, 40, 40], dtype=dtype,
+                                                      data=data))
+    for k, v in {**FAST, **fields}.items():
+        if k == "origin":
+            req.origin.CopyFrom(vgiga_pb2.Vec3(x=v[0], y=v[1], z=v[2]))
+        else:
+            setattr(req, k, v)
+    return req
+
+
+def _json(data: bytes, shape: list[int] | None = None, dtype: str = "float32",
+          **fields: object) -> dict:
+    return {"tsdf": {"shape": shape or [40, 40, 40], "dtype": dtype,
+                     "data": base64.b64encode(data).decode()}, **FAST, **fields}
+
+
+def rest_error(server: Server, body: dict | None = None, **kw: object) -> tuple[int, dict, dict]:
+    if body is not None:
+        kw["json"] = body
+    r = httpx.post(f"{server.url}/detect", timeout=60, **kw)
+    return r.status_code, r.json(), dict(r.headers)
+
+
+def grpc_error(channel: grpc.Channel, req: vgiga_pb2.DetectRequest,
+               timeout: float = 60) -> tuple[grpc.StatusCode, str, dict]:
+    with pytest.raises(grpc.RpcError) as info:
+        vgiga_pb2_grpc.GraspDetectionStub(channel).Detect(req, timeout=timeout)
+    e = info.value
+    return e.code(), e.details(), dict(e.trailing_metadata() or ())
+
+
+def _grid(tsdf: np.ndarray, at: tuple[int, int, int], value: float) -> bytes:
+    g = tsdf.copy()
+    g[at] = value
+    return g.astype("<f4").tobytes()
+
+
+# name -> (tsdf bytes or a function of the grid, shape, dtype, extra fields, field blamed)
+BAD_INPUT = {
+    "wrong shape": (lambda t: t[:, :, :20].tobytes(), [40, 40, 20], "float32", {}, "tsdf.shape"),
+    "wrong dtype": (lambda t: t.astype("<f2").tobytes(), None, "float16", {}, "tsdf.dtype"),
+    "wrong byte count": (lambda t: t.tobytes()[:-4], None, "float32", {}, "tsdf.data"),
+    "NaN": (lambda t: _grid(t, (3, 4, 5), np.nan), None, "float32", {}, "tsdf.data"),
+    "Inf": (lambda t: _grid(t, (3, 4, 5), np.inf), None, "float32", {}, "tsdf.data"),
+    "value above 1": (lambda t: _grid(t, (0, 0, 0), 1.5), None, "float32", {}, "tsdf.data"),
+    "value below 0": (lambda t: _grid(t, (0, 0, 0), -0.25), None, "float32", {}, "tsdf.data"),
+    "max_grasps 0": (None, None, "float32", {"max_grasps": 0}, "max_grasps"),
+    "num_samples 65": (None, None, "float32", {"num_samples": 65}, "num_samples"),
+    "min_quality 1.5": (None, None, "float32", {"min_quality": 1.5}, "min_quality"),
+    "temperature -1": (None, None, "float32", {"temperature": -1.0}, "temperature"),
+    "voxel_size 0": (None, None, "float32", {"voxel_size": 0.0}, "voxel_size"),
+    "seed -1": (None, None, "float32", {"seed": -1}, "seed"),
+    "version 0": (None, None, "float32", {"version": 0}, "version"),
+    "origin far away": (None, None, "float32", {"origin": [0.0, 0.0, 1e9]}, "origin.z"),
+    "bad model name": (None, None, "float32", {"model": "a/b"}, "model"),
+}
+
+
+@pytest.mark.parametrize("row", list(BAD_INPUT))
+def test_bad_input_is_422_and_invalid_argument_with_the_same_message(
+        row: str, server: Server, channel: grpc.Channel, tsdf: np.ndarray) -> None:
+    make, shape, dtype, fields, blamed = BAD_INPUT[row]
+    data = make(tsdf) if make else tsdf.tobytes()
+    status, body, _ = rest_error(server, _json(data, shape, dtype, **fields))
+    assert status == 422, body
+    assert body["error"]["code"] == "invalid_argument"
+    assert body["error"]["field"] == blamed
+    assert body["error"]["message"].startswith(blamed + ":")
+    code, message, trailers = grpc_error(channel, _proto(data, shape, dtype, **fields))
+    assert code == grpc.StatusCode.INVALID_ARGUMENT
+    assert message == body["error"]["message"]
+    assert trailers["vgiga-error-field"] == blamed
+
+
+@pytest.mark.parametrize(("fields", "blamed"), [({"model": "nope"}, "model"),
+                                                ({"version": 99}, "version")])
+def test_unknown_model_or_version_is_404_and_not_found(
+        fields: dict, blamed: str, server: Server, channel: grpc.Channel,
+        tsdf: np.ndarray) -> None:
+    status, body, _ = rest_error(server, _json(tsdf.tobytes(), **fields))
+    assert status == 404 and body["error"]["field"] == blamed
+    code, message, _ = grpc_error(channel, _proto(tsdf.tobytes(), **fields))
+    assert code == grpc.StatusCode.NOT_FOUND and message == body["error"]["message"]
+    # The same over the OIP routes.
+    r = httpx.post(f"{server.url}/v2/models/nope/infer", timeout=30, json={
+        "inputs": [{"name": "tsdf", "datatype": "FP32", "shape": [40, 40, 40],
+                    "data": [0.0] * 64000}]})
+    assert r.status_code == 404 and "nope" in r.json()["error"]
+
+
+def test_oversized_body_is_413_and_resource_exhausted(server: Server, channel: grpc.Channel,
+                                                      tsdf: np.ndarray) -> None:
+    big = b"\0" * (MAX_BODY + 100_000)
+    status, body, _ = rest_error(server, content=big,
+                                 headers={"Content-Type": "application/octet-stream"})
+    assert status == 413 and body["error"]["code"] == "too_large"
+    # A small gzip body that inflates past the cap is refused, not inflated.
+    status, body, _ = rest_error(server, content=gzip.compress(big), headers={
+        "Content-Type": "application/octet-stream", "Content-Encoding": "gzip"})
+    assert status == 413
+    code, _, _ = grpc_error(channel, _proto(big))
+    assert code == grpc.StatusCode.RESOURCE_EXHAUSTED
+
+
+def test_overload_is_503_with_retry_after_and_unavailable(
+        server: Server, channel: grpc.Channel, tsdf: np.ndarray) -> None:
+    slow = dict(FAST, num_samples=32)
+    params = {k: str(v) for k, v in slow.items()}
+
+    def rest_call(_: int) -> tuple[int, str | None]:
+        r = httpx.post(f"{server.url}/detect", params=params, content=tsdf.tobytes(), timeout=60,
+                       headers={"Content-Type": "application/octet-stream"})
+        return r.status_code, r.headers.get("retry-after")
+
+    def grpc_call(_: int) -> grpc.StatusCode:
+        try:
+            vgiga_pb2_grpc.GraspDetectionStub(channel).Detect(_proto(tsdf.tobytes(), **slow),
+                                                             timeout=60)
+        except grpc.RpcError as e:
+            return e.code()
+        return grpc.StatusCode.OK
+
+    with ThreadPoolExecutor(6) as pool:
+        rest = list(pool.map(rest_call, range(6)))
+    assert {s for s, _ in rest} == {200, 503}
+    assert all(ra is not None and int(ra) >= 1 for s, ra in rest if s == 503)
+    with ThreadPoolExecutor(6) as pool:
+        codes = set(pool.map(grpc_call, range(6)))
+    assert codes == {grpc.StatusCode.OK, grpc.StatusCode.UNAVAILABLE}
+
+
+def test_client_deadline_is_504_and_deadline_exceeded(server: Server, channel: grpc.Channel,
+                                                     tsdf: np.ndarray) -> None:
+    status, body, _ = rest_error(server, _json(tsdf.tobytes(), num_samples=32),
+                                 headers={"X-Timeout-Ms": "5"})
+    assert status == 504 and body["error"]["code"] == "deadline_exceeded"
+    code, _, _ = grpc_error(channel, _proto(tsdf.tobytes(), num_samples=32), timeout=0.005)
+    assert code == grpc.StatusCode.DEADLINE_EXCEEDED
+
+
+def test_sdk_raises_the_same_exceptions_on_both_transports(server: Server,
+                                                           tsdf: np.ndarray) -> None:
+    for url in (server.url, server.grpc):
+        with Client(url) as c:
+            with pytest.raises(InvalidRequest) as e:
+                c.detect(tsdf, max_grasps=0)
+            assert e.value.field == "max_grasps"
+            with pytest.raises(InvalidRequest) as e:
+                c.detect(tsdf[:, :, :39])
+            assert e.value.field == "tsdf.shape"
+            with pytest.raises(NotFound):
+                c.detect(tsdf, model="nope")
+            with pytest.raises(DeadlineExceeded):
+                c.detect(tsdf, num_samples=32, timeout=0.005)
+            with pytest.raises(NotFound):
+                c.model("nope")
+    with Client("http://127.0.0.1:9") as c, pytest.raises(Unavailable):
+        c.models()
+
+
+@pytest.mark.parametrize(("kw", "status", "blamed"), [
+    ({"content": b"{not json", "headers": {"Content-Type": "application/json"}}, 422, "body"),
+    ({"content": b"x", "headers": {"Content-Type": "text/plain"}}, 415, "Content-Type"),
+    ({"content": b"x", "headers": {"Content-Type": "application/octet-stream",
+                                   "Content-Encoding": "br"}}, 415, "Content-Encoding"),
+    ({"content": b"not gzip", "headers": {"Content-Type": "application/octet-stream",
+                                          "Content-Encoding": "gzip"}}, 422, "body"),
+    ({"content": b"\x93NUMPY garbage", "headers": {"Content-Type": "application/x-npy"}}, 422,
+     "tsdf"),
+    ({"json": {"tsdf": {"shape": [40, 40, 40], "dtype": "float32", "data": "@@@"}}}, 422,
+     "tsdf.data"),
+    ({"json": {"max_grasp": 3}}, 422, "max_grasp"),
+    ({"json": [1, 2]}, 422, "body"),
+    ({"json": {}, "headers": {"X-Timeout-Ms": "soon"}}, 422, "X-Timeout-Ms"),
+    ({"json": {}, "headers": {"X-Request-Id": "bad id with spaces"}}, 422, "x-request-id"),
+])
+def test_rest_only_rows(kw: dict, status: int, blamed: str, server: Server) -> None:
+    code, body, _ = rest_error(server, **kw)
+    assert code == status, body
+    assert body["error"]["field"] == blamed
+
+
+def test_pickled_npy_is_refused(server: Server, tsdf: np.ndarray, tmp_path: Path) -> None:
+    arr = np.empty(1, dtype=object)
+    arr[0] = {"evil": True}
+    np.save(tmp_path / "p.npy", arr, allow_pickle=True)
+    code, body, _ = rest_error(server, content=(tmp_path / "p.npy").read_bytes(),
+                               headers={"Content-Type": "application/x-npy"})
+    assert code == 422 and "pickle" in body["error"]["message"]
+
+
+def test_oip_bad_input_gives_the_same_message(server: Server, channel: grpc.Channel,
+                                              tsdf: np.ndarray) -> None:
+    _, body, _ = rest_error(server, _json(tsdf[:, :, :20].tobytes(), [40, 40, 20]))
+    expected = body["error"]["message"]
+    r = httpx.post(f"{server.url}/v2/models/vgiga/infer", timeout=30, json={
+        "inputs": [{"name": "tsdf", "datatype": "FP32", "shape": [40, 40, 20],
+                    "data": tsdf[:, :, :20].reshape(-1).tolist()}]})
+    assert r.status_code == 422 and r.json() == {"error": expected}
+    stub = oip_pb2_grpc.GRPCInferenceServiceStub(channel)
+    req = oip_pb2.ModelInferRequest(model_name="vgiga")
+    req.inputs.add(name="tsdf", datatype="FP32", shape=[40, 40, 20])
+    req.raw_input_contents.append(tsdf[:, :, :20].tobytes())
+    with pytest.raises(grpc.RpcError) as e:
+        stub.ModelInfer(req, timeout=30)
+    assert e.value.code() == grpc.StatusCode.INVALID_ARGUMENT and e.value.details() == expected
+    r = httpx.post(f"{server.url}/v2/models/vgiga/infer", timeout=30, json={
+        "parameters": {"max_grasps": 0},
+        "inputs": [{"name": "tsdf", "datatype": "FP32", "shape": [40, 40, 40],
+                    "data": [0.0] * 64000}]})
+    assert r.status_code == 422 and r.json()["error"].startswith("max_grasps:")
+
+
+def test_control_endpoints_are_off_without_a_token(server: Server,
+                                                  channel: grpc.Channel) -> None:
+    r = httpx.post(f"{server.url}/models/vgiga/reload", timeout=30,
+                   headers={"Authorization": "Bearer guess"})
+    assert r.status_code == 403 and r.json()["error"]["code"] == "permission_denied"
+    with pytest.raises(grpc.RpcError) as e:
+        vgiga_pb2_grpc.GraspDetectionStub(channel).ReloadModel(
+            vgiga_pb2.ReloadModelRequest(name="vgiga"), timeout=30)
+    assert e.value.code() == grpc.StatusCode.PERMISSION_DENIED
+
+
+def test_error_counts_reach_the_metrics(server: Server) -> None:
+    text = httpx.get(f"{server.url}/metrics", timeout=30).text
+    assert 'route="/detect",status="422"' in text
+    assert 'status="INVALID_ARGUMENT"' in text
+    assert json.dumps("503")[1:-1] in text
