@@ -154,8 +154,9 @@ class Gripper:
                        if c.getJointInfo(self.body, i)[2] == pybullet.JOINT_PRISMATIC]
         T_world_com = park * T_LINK_TCP.inverse() * self._T_link_com
         self.constraint = c.createConstraint(
-            self.body, -1, -1, -1, pybullet.JOINT_FIXED, [0, 0, 0], [0, 0, 0],
-            T_world_com.translation.tolist(), T_world_com.quat.tolist())
+            self.body, -1, -1, -1, pybullet.JOINT_FIXED, [0, 0, 0],
+            parentFramePosition=[0, 0, 0], childFramePosition=T_world_com.translation.tolist(),
+            childFrameOrientation=T_world_com.quat.tolist())
         c.changeConstraint(self.constraint, maxForce=HAND_MAX_FORCE)
         gear = c.createConstraint(self.body, self.joints[0], self.body, self.joints[1],
                                   pybullet.JOINT_GEAR, [1, 0, 0], [0, 0, 0], [0, 0, 0])
@@ -260,9 +261,15 @@ class Gripper:
             c.setJointMotorControl2(self.body, j, pybullet.POSITION_CONTROL,
                                     targetPosition=0.0, force=FINGER_EFFORT)
         w.step(CLOSE_STEPS)
+        # Fingers that closed on nothing (or lost the object) cannot reopen against their
+        # motors, so the trial has already failed: skip the rest of the lift.
+        if self.width() <= MIN_GRASP_WIDTH:
+            return GraspOutcome(False, Outcome.SLIPPED_OR_EMPTY, MAX_OPENING)
         for pose in _linear_path(start, retreat):
             self._set_target(pose)
             w.step(STEPS_PER_INCREMENT)
+            if self.width() <= MIN_GRASP_WIDTH:
+                return GraspOutcome(False, Outcome.SLIPPED_OR_EMPTY, MAX_OPENING)
         width = self.width()
         held = self._held_object()
         if held is None or width <= MIN_GRASP_WIDTH:
