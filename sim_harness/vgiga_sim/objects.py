@@ -9,9 +9,10 @@ its own visual mesh, or a single-link `.urdf`) and a base scale that makes it fi
 
 Built-in sets (`list_object_sets()`): `pile/train`, `pile/test` (pybullet_data
 `random_urdfs`, split by index: 000-899 train, 900-999 test; mesh scale 0.0075 gives a
-median longest extent of ~6 cm), `packed/train`, `packed/test` (upright boxes and
-cylinders with flat bottoms), `blocks` (all boxes), `primitives` (all boxes and
-cylinders). Any folder path containing `.urdf` or `.obj` files is also a set.
+median longest extent of ~6 cm), `packed/train`, `packed/test` (boxes and cylinders that
+stand upright: flat bottom, height <= 2.5 x the narrowest footprint side; every 5th
+primitive is test), `blocks` (all boxes), `primitives` (all boxes and cylinders).
+Any folder path containing `.urdf` or `.obj` files is also a set.
 """
 
 from __future__ import annotations
@@ -286,11 +287,24 @@ def _random_urdfs(indices: range) -> tuple[ObjectModel, ...]:
                              RANDOM_URDFS_SCALE) for i in indices)
 
 
-def _primitives(kinds: tuple[str, ...], split: str | None) -> tuple[ObjectModel, ...]:
+PACKED_MAX_ASPECT = 2.5  # height / narrowest footprint side of objects that stand up
+
+
+def _stands_upright(kind: str, dims: tuple[float, ...]) -> bool:
+    """Flat-bottomed (all primitives are) and not so slender that it topples easily."""
+    footprint, height = (min(dims[:2]), dims[2]) if kind == "box" else (2 * dims[0], dims[1])
+    return height <= PACKED_MAX_ASPECT * footprint
+
+
+def _primitives(kinds: tuple[str, ...], split: str | None, upright: bool = False
+                ) -> tuple[ObjectModel, ...]:
+    """Primitive models of `kinds`; split "train"/"test" by index (every 5th is test),
+    None = all; `upright` keeps only those that stand stably (packed scenes)."""
     models = []
-    for index, (name, kind, _) in enumerate(_primitive_specs()):
+    for index, (name, kind, dims) in enumerate(_primitive_specs()):
         is_test = index % 5 == 0
-        if kind in kinds and (split is None or is_test == (split == "test")):
+        if (kind in kinds and (split is None or is_test == (split == "test"))
+                and (not upright or _stands_upright(kind, dims))):
             models.append(ObjectModel(name, f"primitives:{name}.obj", 1.0))
     return tuple(models)
 
@@ -300,9 +314,9 @@ register_object_set("pile/train", lambda: ObjectSet(
 register_object_set("pile/test", lambda: ObjectSet(
     "pile/test", _random_urdfs(range(RANDOM_URDFS_TEST_START, 1000))))
 register_object_set("packed/train", lambda: ObjectSet(
-    "packed/train", _primitives(("box", "cylinder"), "train")))
+    "packed/train", _primitives(("box", "cylinder"), "train", upright=True)))
 register_object_set("packed/test", lambda: ObjectSet(
-    "packed/test", _primitives(("box", "cylinder"), "test")))
+    "packed/test", _primitives(("box", "cylinder"), "test", upright=True)))
 register_object_set("blocks", lambda: ObjectSet("blocks", _primitives(("box",), None)))
 register_object_set("primitives", lambda: ObjectSet(
     "primitives", _primitives(("box", "cylinder"), None)))

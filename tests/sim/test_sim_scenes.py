@@ -138,3 +138,14 @@ def test_sim_object_meshes_match_the_simulated_bodies() -> None:
                 closest = c.getClosestPoints(probe, inst.body, 0.01)
                 assert closest, f"no body surface within 1 cm of hull vertex {v}"
                 assert min(p[8] for p in closest) < 0.0015
+
+
+def test_sim_packed_objects_stand_upright() -> None:
+    tilts = []
+    with World() as world:
+        for seed in range(3):
+            spec = generate_scene(world, "packed", 5, seed)
+            for obj in spec.objects:
+                z_axis = obj.pose.rotation.apply([0.0, 0.0, 1.0])
+                tilts.append(np.degrees(np.arccos(np.clip(z_axis[2], -1.0, 1.0))))
+    assert np.mean(np.array(tilts) < 10.0) >= 0.8, tilts
