@@ -2,36 +2,54 @@
 
 `Client(url, transport="rest" | "grpc")` gives typed results (`DetectResponse`, `Grasp`,
 ...) and typed exceptions (`InvalidRequest`, `NotFound`, `Unavailable`, ...) that are
-the same for both transports.
+the same for both transports. Names are imported on first use, so that `vgiga --help`
+(which loads `vgiga_client.commands`) does not pay for grpc and httpx.
 """
 
-from vgiga_client.client import Client
-from vgiga_client.errors import (
-    CheckpointRejected,
-    ConnectionFailed,
-    DeadlineExceeded,
-    InvalidRequest,
-    NotFound,
-    PermissionDenied,
-    RequestTooLarge,
-    ServerError,
-    Unauthenticated,
-    Unavailable,
-    VgigaError,
-)
-from vgiga_client.types import (
-    DetectResponse,
-    Grasp,
-    Mesh,
-    ModelInfo,
-    ModelList,
-    ModelRef,
-    ModelVersionInfo,
-    Quaternion,
-    ReloadResult,
-    Vec3,
-    VersionChange,
-)
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from vgiga_client.client import Client
+    from vgiga_client.errors import (
+        CheckpointRejected,
+        ConnectionFailed,
+        DeadlineExceeded,
+        InvalidRequest,
+        NotFound,
+        PermissionDenied,
+        RequestTooLarge,
+        ServerError,
+        Unauthenticated,
+        Unavailable,
+        VgigaError,
+    )
+    from vgiga_client.types import (
+        DetectResponse,
+        Grasp,
+        Mesh,
+        ModelInfo,
+        ModelList,
+        ModelRef,
+        ModelVersionInfo,
+        Quaternion,
+        ReloadResult,
+        Vec3,
+        VersionChange,
+    )
+
+_WHERE = {
+    "Client": "client",
+    **{name: "errors" for name in (
+        "CheckpointRejected", "ConnectionFailed", "DeadlineExceeded", "InvalidRequest",
+        "NotFound", "PermissionDenied", "RequestTooLarge", "ServerError", "Unauthenticated",
+        "Unavailable", "VgigaError")},
+    **{name: "types" for name in (
+        "DetectResponse", "Grasp", "Mesh", "ModelInfo", "ModelList", "ModelRef",
+        "ModelVersionInfo", "Quaternion", "ReloadResult", "Vec3", "VersionChange")},
+}
 
 __all__ = [
     "CheckpointRejected", "Client", "ConnectionFailed", "DeadlineExceeded", "DetectResponse",
@@ -40,3 +58,11 @@ __all__ = [
     "RequestTooLarge", "ServerError", "Unauthenticated", "Unavailable", "Vec3",
     "VersionChange", "VgigaError",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _WHERE:
+        raise AttributeError(f"module 'vgiga_client' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"vgiga_client.{_WHERE[name]}"), name)
+    globals()[name] = value
+    return value

@@ -1,4 +1,5 @@
-"""Fixtures: one model repository per session (read-only), one server per test module."""
+"""Fixtures: one model repository and one default server per session (modules that need
+other settings start their own)."""
 
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ def repo(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def server(repo: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
     s = start_server(repo, tmp_path_factory.mktemp("log") / "server.log")
     yield s
