@@ -33,14 +33,16 @@ def test_sim_noise_statistics() -> None:
     norm = apply_noise(DEPTH, "norm", rng) - DEPTH
     assert norm.std() == pytest.approx(0.005, rel=0.02) and abs(norm.mean()) < 1e-4
     # dex: one global scale per image, Gamma(1000, 0.001): mean 1, std ~0.032.
-    scales = [apply_noise(DEPTH, "dex", rng).min() / 0.6 for _ in range(300)]
-    assert np.mean(scales) == pytest.approx(1.0, abs=0.02)
+    small = DEPTH[:48, :64]
+    scales = [np.median(apply_noise(small, "dex", rng)) / 0.6 for _ in range(300)]
+    assert np.mean(scales) == pytest.approx(1.0, abs=0.01)
+    assert np.std(scales) == pytest.approx(0.032, abs=0.008)
     # dex's additive field is drawn at 1/4 resolution: neighbouring pixels correlate.
-    fields = [apply_noise(DEPTH, "dex", rng) for _ in range(10)]
+    fields = [apply_noise(small, "dex", rng) for _ in range(10)]
     field = next(f - np.median(f) for f in fields if np.ptp(f) > 0.01)
     assert np.corrcoef(field[:, :-1].ravel(), field[:, 1:].ravel())[0, 1] > 0.8
     # trans resamples from jittered neighbours: on alternating columns many pixels flip.
-    stripes = np.tile(np.array([1.0, 0.0], dtype=np.float32), (480, 320))
+    stripes = np.tile(np.array([1.0, 0.0], dtype=np.float32), (48, 32))
     shuffled = apply_noise(stripes, "trans", np.random.default_rng(0))
     assert 0.05 < np.mean(np.abs(shuffled - stripes) > 0.5) < 0.9
 
