@@ -7,12 +7,15 @@
 # HTTP/2 connections to every replica.
 #
 # Replicas: `server` resolves, through the compose DNS, to one address per replica
-# (`docker compose up --scale server=N`); STRICT_DNS re-resolves it every few seconds, so
-# replicas added or removed by --scale join or leave the rotation. Active health checks
-# route only to replicas whose model is loaded (REST /readyz, the gRPC health service).
+# (`docker compose up --scale server=N`). The DNS clusters (STRICT_DNS in older Envoy
+# configs: one upstream host per address) re-resolve it every 5 s, so replicas added or
+# removed by --scale join or leave the rotation. Active health checks route only to
+# replicas whose model is loaded (REST /readyz, the gRPC health service).
 #
 # Detection is idempotent (same request, same seed, same answer), so requests that did
-# not reach a replica or were refused by a draining one are retried on another.
+# not reach a replica or were refused by a draining one are retried on another replica
+# (a gRPC server that is shutting down cancels calls that arrive after it stopped taking
+# work: CANCELLED is retried too).
 admin:
   address:
     socket_address: {address: 0.0.0.0, port_value: 9901}
@@ -43,6 +46,11 @@ static_resources:
                               retry_on: connect-failure,refused-stream,reset,retriable-status-codes
                               retriable_status_codes: [503]
                               num_retries: 2
+                              retry_host_predicate:
+                                - name: envoy.retry_host_predicates.previous_hosts
+                                  typed_config:
+                                    "@type": type.googleapis.com/envoy.extensions.retry.host.previous_hosts.v3.PreviousHostsPredicate
+                              host_selection_retry_max_attempts: 5
                 http_filters:
                   - name: envoy.filters.http.router
                     typed_config:
@@ -68,8 +76,13 @@ static_resources:
                             cluster: vgiga_grpc
                             timeout: 120s
                             retry_policy:
-                              retry_on: connect-failure,refused-stream,reset,unavailable
+                              retry_on: connect-failure,refused-stream,reset,unavailable,cancelled
                               num_retries: 2
+                              retry_host_predicate:
+                                - name: envoy.retry_host_predicates.previous_hosts
+                                  typed_config:
+                                    "@type": type.googleapis.com/envoy.extensions.retry.host.previous_hosts.v3.PreviousHostsPredicate
+                              host_selection_retry_max_attempts: 5
                 http_filters:
                   - name: envoy.filters.http.router
                     typed_config:
@@ -77,9 +90,12 @@ static_resources:
 
   clusters:
     - name: vgiga_rest
-      type: STRICT_DNS
-      dns_lookup_family: V4_ONLY
-      dns_refresh_rate: 5s
+      cluster_type:
+        name: envoy.clusters.dns
+        typed_config:
+          "@type": type.googleapis.com/envoy.extensions.clusters.dns.v3.DnsCluster
+          dns_lookup_family: V4_ONLY
+          dns_refresh_rate: 5s
       lb_policy: ROUND_ROBIN
       connect_timeout: 2s
       load_assignment:
@@ -96,9 +112,12 @@ static_resources:
           healthy_threshold: 1
           http_health_check: {path: /readyz}
     - name: vgiga_grpc
-      type: STRICT_DNS
-      dns_lookup_family: V4_ONLY
-      dns_refresh_rate: 5s
+      cluster_type:
+        name: envoy.clusters.dns
+        typed_config:
+          "@type": type.googleapis.com/envoy.extensions.clusters.dns.v3.DnsCluster
+          dns_lookup_family: V4_ONLY
+          dns_refresh_rate: 5s
       lb_policy: ROUND_ROBIN
       connect_timeout: 2s
       typed_extension_protocol_options:

@@ -15,7 +15,7 @@ only what names a container's world is translated:
 |                                                  |   do not share this host's shm)        |
 | envoy.yaml: listeners 8000 / 50051, admin 9901   | free ports on 127.0.0.1                |
 | envoy.yaml clusters: `server` via compose DNS    | STATIC, one endpoint per replica,      |
-|   (STRICT_DNS: one address per replica)          |   everything else as in the file       |
+|   (DNS cluster: one host per replica address)    |   everything else as in the file       |
 | `proxy:8000`, `proxy:50051` in commands          | 127.0.0.1:<proxy's ports>              |
 | `/models` (bind mount of the model repository)   | a tmp model repository                 |
 | `/reports` (bind mount of deploy/reports)        | a tmp folder                           |
@@ -150,9 +150,8 @@ def _envoy_config(topo: Topology, admin: int) -> dict[str, Any]:
         (ep,) = cluster["load_assignment"]["endpoints"][0]["lb_endpoints"]
         port = ep["endpoint"]["address"]["socket_address"]["port_value"]
         kind = "http" if port == 8000 else "grpc"
+        del cluster["cluster_type"]
         cluster["type"] = "STATIC"
-        for key in ("dns_lookup_family", "dns_refresh_rate"):
-            cluster.pop(key)
         cluster["load_assignment"]["endpoints"][0]["lb_endpoints"] = [
             {"endpoint": {"address": {"socket_address": {
                 "address": "127.0.0.1", "port_value": getattr(r, kind)}}}}
@@ -392,3 +391,22 @@ def test_model_swap_under_load_fails_no_request(topology: Topology) -> None:
     assert after_reload == {latest + 1}
     assert after_hup == {latest + 2}
     assert {tr for _, tr, _ in traffic.answers} == {"rest", "grpc"}
+
+
+def test_replica_stopped_under_load_fails_no_request(topology: Topology) -> None:
+    """Scaling down (`--scale server=1`, `docker compose stop`) sends SIGTERM: the replica
+    drains within the compose stop_grace_period and Envoy moves its traffic elsewhere."""
+    grace = float(topology.cfg["services"]["server"]["stop_grace_period"].rstrip("s"))
+    victim, survivor = topology.replicas[-1], topology.replicas[0]
+    with _Traffic(topology) as traffic:
+        traffic.wait_answers(4, after=0.0)
+        victim.proc.send_signal(signal.SIGTERM)
+        start = time.monotonic()
+        code = victim.proc.wait(timeout=grace)
+        stopped = time.monotonic()
+        before = _requests_by(survivor.url, "grpc", GRPC_DETECT).get("OK", 0.0)
+        traffic.wait_answers(6, after=stopped)
+    assert code == 0, f"the replica exited {code}\n{victim.log.read_text()[-3000:]}"
+    assert stopped - start < grace
+    assert traffic.errors == [], traffic.errors[:5]
+    assert _requests_by(survivor.url, "grpc", GRPC_DETECT).get("OK", 0.0) > before

@@ -172,6 +172,7 @@ def test_envoy_config_validates_with_envoy() -> None:
     done = _envoy_validate(ENVOY_FILE)
     assert done.returncode == 0, done.stdout + done.stderr
     assert "OK" in done.stdout
+    assert "deprecated" not in (done.stdout + done.stderr).lower()
 
 
 def test_envoy_validation_is_strict(tmp_path: Path) -> None:
@@ -195,7 +196,10 @@ def test_envoy_balances_compose_replicas_per_request(compose: dict[str, Any]) ->
     assert {p["target"] for p in proxy["ports"]} == set(PORTS.values())
     clusters = {c["name"]: c for c in cfg["static_resources"]["clusters"]}
     for kind, cluster in (("http", clusters["vgiga_rest"]), ("grpc", clusters["vgiga_grpc"])):
-        assert cluster["type"] == "STRICT_DNS" and cluster["lb_policy"] == "ROUND_ROBIN"
+        dns = cluster["cluster_type"]["typed_config"]
+        assert dns["@type"].endswith("envoy.extensions.clusters.dns.v3.DnsCluster")
+        assert not dns.get("all_addresses_in_single_endpoint")  # one upstream per replica
+        assert cluster["lb_policy"] == "ROUND_ROBIN"
         (ep,) = cluster["load_assignment"]["endpoints"][0]["lb_endpoints"]
         addr = ep["endpoint"]["address"]["socket_address"]
         assert addr["address"] in compose["services"]  # the compose DNS name of the replicas
