@@ -1,0 +1,138 @@
+"""In-process checks of the contract table, settings, repository rules and batching."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from serverproc import write_version
+
+from vgiga.grasps import DetectParams, TsdfVolume
+from vgiga_service.contract import FIELDS, parse_fields, request_json_schema
+from vgiga_service.engine import InferenceEngine
+from vgiga_service.errors import ErrorKind, ServiceError
+from vgiga_service.repository import ModelRepository
+from vgiga_service.settings import Settings
+
+
+def test_request_schema_is_the_field_table() -> None:
+    schema = request_json_schema()
+    assert set(schema["properties"]) == {"tsdf", *FIELDS}
+    assert schema["properties"]["max_grasps"]["maximum"] == FIELDS["max_grasps"].hi
+    assert schema["properties"]["voxel_size"]["exclusiveMinimum"] == 0.0
+
+
+@pytest.mark.parametrize(("raw", "from_text", "message"), [
+    ({"max_grasps": "3"}, False, "max_grasps: must be an integer, got '3'"),
+    ({"max_grasps": True}, False, "max_grasps: must be an integer, got True"),
+    ({"max_grasps": "3.5"}, True, "max_grasps: must be an integer, got '3.5'"),
+    ({"min_quality": "nan"}, True, "min_quality: must be finite, got nan"),
+    ({"include_mesh": "maybe"}, True, "include_mesh: must be true or false, got 'maybe'"),
+    ({"origin": "1,2"}, True, "origin: must be 3 numbers (x, y, z), got ['1', '2']"),
+    ({"nope": 1}, False, "nope: unknown field; known fields: tsdf, origin,"),
+])
+def test_field_errors_name_the_field(raw: dict, from_text: bool, message: str) -> None:
+    with pytest.raises(ServiceError) as e:
+        parse_fields(raw, from_text=from_text)
+    assert e.value.kind is ErrorKind.INVALID_ARGUMENT
+    assert e.value.message.startswith(message)
+
+
+def test_query_strings_and_json_values_mean_the_same() -> None:
+    text = parse_fields({"origin": "1,2,3", "max_grasps": "5", "include_mesh": "true",
+                         "min_quality": "0.25"}, from_text=True)
+    native = parse_fields({"origin": [1, 2, 3], "max_grasps": 5, "include_mesh": True,
+                           "min_quality": 0.25}, from_text=False)
+    assert text == native == {"origin": (1.0, 2.0, 3.0), "max_grasps": 5,
+                              "include_mesh": True, "min_quality": 0.25}
+
+
+def test_settings_from_environment_and_flags() -> None:
+    s = Settings.from_env({"VGIGA_HTTP_PORT": "9000", "VGIGA_MODELS": "/m",
+                           "VGIGA_BATCH_DELAY_MS": "2.5"}, grpc_port=7000, http_port=None)
+    assert (s.http_port, s.grpc_port, s.models, s.batch_delay_ms) == (9000, 7000, Path("/m"),
+                                                                      2.5)
+    with pytest.raises(ValueError, match="VGIGA_WORKERS='x' is not a int"):
+        Settings.from_env({"VGIGA_WORKERS": "x"})
+
+
+def test_default_model_rules(tmp_path: Path) -> None:
+    for name in ("a", "b"):
+        (tmp_path / name / "1").mkdir(parents=True)
+    repo = ModelRepository(tmp_path, loader=lambda p: None)
+    with pytest.raises(ValueError, match="several models"):
+        repo.check_default()
+    (tmp_path / "default").write_text("b\n")
+    assert repo.default_model == "b"
+    repo.check_default()
+    with pytest.raises(ValueError, match="'c' is not in the repository"):
+        ModelRepository(tmp_path, "c", loader=lambda p: None).check_default()
+    (tmp_path / "b" / ".incoming-2").mkdir()  # hidden: a version still being written
+    (tmp_path / "b" / "notes").mkdir()  # not an integer: not a version
+    assert sorted(ModelRepository._version_dirs(tmp_path / "b")) == [1]
+
+
+class _SlowModel:
+    """Records how the engine called it; detect_batch of the real model is exercised by the
+    server tests, this checks only the engine's grouping and deadlines."""
+
+    def __init__(self) -> None:
+        self.calls: list[int] = []
+        self.gate = threading.Event()
+
+    def detect(self, vol: TsdfVolume, params: DetectParams) -> str:
+        self.gate.wait(5)
+        self.calls.append(1)
+        return f"r{params.seed}"
+
+    def detect_batch(self, items: list) -> list[str]:
+        self.calls.append(len(items))
+        return [f"r{p.seed}" for _, p in items]
+
+
+def test_engine_batches_what_is_queued_and_drops_expired_requests() -> None:
+    from vgiga_service.repository import LoadedVersion
+
+    model = _SlowModel()
+    entry = LoadedVersion("m", 1, model, Path("."), (), 0.0)
+    engine = InferenceEngine(workers=1, max_batch=4, max_queue=8)
+    engine.start()
+    vol = TsdfVolume(np.zeros((40, 40, 40), np.float32))
+
+    async def scenario() -> list:
+        first = asyncio.ensure_future(engine.run(entry, vol, DetectParams(seed=0), None))
+        await asyncio.sleep(0.2)  # the worker now blocks on request 0
+        late = asyncio.ensure_future(engine.run(entry, vol, DetectParams(seed=99),
+                                                time.monotonic() + 0.05))
+        rest = [asyncio.ensure_future(engine.run(entry, vol, DetectParams(seed=s), None))
+                for s in (1, 2, 3)]
+        await asyncio.sleep(0.2)
+        model.gate.set()
+        return await asyncio.gather(first, late, *rest, return_exceptions=True)
+
+    out = asyncio.run(scenario())
+    engine.stop()
+    assert [o.result for o in (out[0], *out[2:])] == ["r0", "r1", "r2", "r3"]
+    assert isinstance(out[1], ServiceError) and out[1].kind is ErrorKind.DEADLINE_EXCEEDED
+    assert model.calls == [1, 3]  # the three waiting requests went through in one batch
+    assert out[2].batch_size == 3
+
+
+def test_reload_keeps_the_old_version_when_the_new_one_fails(tmp_path: Path) -> None:
+    write_version(tmp_path, "vgiga", 1, seed=0)
+    repo = ModelRepository(tmp_path)
+    repo.load_all()
+    before = repo.resolve(None, None)
+    (tmp_path / "vgiga" / "2").mkdir()
+    (tmp_path / "vgiga" / "2" / "config.json").write_text("{}")
+    changes = repo.reload("vgiga")
+    assert [(c.version, c.status) for c in changes] == [(1, "unchanged"), (2, "rejected")]
+    assert "model.safetensors" in changes[1].reason
+    assert repo.resolve(None, None) is before
+    with pytest.raises(ServiceError) as e:
+        repo.resolve("vgiga", 2)
+    assert e.value.kind is ErrorKind.NOT_FOUND
