@@ -415,3 +415,21 @@ def test_k8s_services_hpa_pdb_point_at_the_pods() -> None:
 def test_compose_file_is_plain_yaml() -> None:
     raw = yaml.safe_load(COMPOSE_FILE.read_text())
     assert set(raw) == {"name", "services"}
+
+
+def test_compose_model_repository_is_servable_by_the_image_user(compose: dict[str, Any]) -> None:
+    """`docker compose up` serves the checkout's models/ as user 10001: every version there
+    must be complete and readable by others (a private umask would lock the server out)."""
+    server = compose["services"]["server"]
+    (mount,) = [v for v in server["volumes"] if v["target"] == "/models"]
+    root = Path(mount["source"])
+    versions = [v for m in root.iterdir() if m.is_dir() and not m.name.startswith(".")
+                for v in m.iterdir() if v.is_dir() and v.name.isdigit()]
+    if not versions:
+        pytest.skip(f"{root} holds no model version yet: `docker compose up` would never be "
+                    "ready (ship one, or set VGIGA_MODELS_DIR)")
+    for version in versions:
+        for name in ("model.safetensors", "config.json"):
+            path = version / name
+            assert path.is_file(), f"{version} has no {name}"
+            assert path.stat().st_mode & 0o004, f"{path} is not readable by the image's user"
