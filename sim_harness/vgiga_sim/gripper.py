@@ -16,8 +16,7 @@ state that trials restore (restoring needs the same bodies).
 from __future__ import annotations
 
 import functools
-import os
-import tempfile
+import hashlib
 from dataclasses import dataclass
 from enum import IntEnum
 from pathlib import Path
@@ -27,7 +26,7 @@ import pybullet
 import pybullet_data
 
 from vgiga_proto import grid
-from vgiga_sim.objects import mesh_bounds
+from vgiga_sim.objects import cache_dir, mesh_bounds, write_text_atomic
 from vgiga_sim.transform import Transform
 from vgiga_sim.world import DT, World
 
@@ -123,15 +122,15 @@ _HAND_URDF = """<?xml version="1.0"?>
 
 @functools.lru_cache(maxsize=1)
 def hand_urdf() -> Path:
-    """Path of the hand URDF, written once per process into a temporary folder (it names
-    the Franka meshes of the installed pybullet_data by absolute path)."""
+    """Path of the hand URDF in the asset cache (`objects.cache_dir()`), written once;
+    it names the Franka meshes of the installed pybullet_data by absolute path."""
     text = _HAND_URDF.format(mesh=_mesh_dir(), joint_z=FINGER_JOINT_Z, effort=FINGER_EFFORT,
                              half=MAX_OPENING / 2)
-    folder = Path(tempfile.mkdtemp(prefix="vgiga_hand_"))
-    path = folder / "hand.urdf"
-    tmp = folder / ".hand.urdf.tmp"
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    digest = hashlib.sha256(text.encode()).hexdigest()[:12]
+    path = cache_dir() / f"hand-{digest}.urdf"
+    if not path.is_file():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_text_atomic(path, text)
     return path
 
 

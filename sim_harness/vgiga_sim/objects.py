@@ -208,22 +208,27 @@ def _cylinder_obj(r: float, h: float, segments: int = 32) -> str:
     return "\n".join(lines) + "\n"
 
 
+def cache_dir() -> Path:
+    """Where generated assets go: $VGIGA_CACHE, default ~/.cache/vgiga."""
+    return Path(os.environ.get("VGIGA_CACHE", Path.home() / ".cache" / "vgiga"))
+
+
 def primitives_dir() -> Path:
     """Folder of the procedural primitive meshes, generated on first use (atomically, so
-    concurrent workers may race safely). `VGIGA_CACHE` overrides the cache root."""
-    root = Path(os.environ.get("VGIGA_CACHE", Path.home() / ".cache" / "vgiga"))
-    folder = root / f"primitives-v{PRIMITIVES_VERSION}"
+    concurrent workers may race safely)."""
+    folder = cache_dir() / f"primitives-v{PRIMITIVES_VERSION}"
     if (folder / "DONE").is_file():
         return folder
     folder.mkdir(parents=True, exist_ok=True)
     for name, kind, dims in _primitive_specs():
         text = _box_obj(*dims) if kind == "box" else _cylinder_obj(*dims)
-        _write_atomic(folder / f"{name}.obj", text)
-    _write_atomic(folder / "DONE", "")
+        write_text_atomic(folder / f"{name}.obj", text)
+    write_text_atomic(folder / "DONE", "")
     return folder
 
 
-def _write_atomic(path: Path, text: str) -> None:
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write `text` to `path` through a temporary file in the same folder."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
     with os.fdopen(fd, "w") as f:
         f.write(text)
