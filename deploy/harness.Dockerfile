@@ -1,4 +1,3 @@
-# syntax=docker/dockerfile:1
 # vgiga harness image: the simulation harness (data generation, clutter-removal
 # benchmark) and the client. It talks to a server over the API only: no torch here.
 #

@@ -1,4 +1,3 @@
-# syntax=docker/dockerfile:1
 # vgiga service image: the server (REST + gRPC), the client and the model core.
 #
 #   docker build -f deploy/service.Dockerfile -t vgiga-service:0.1.0 .      (from the repo root)

@@ -37,6 +37,7 @@ import subprocess
 import sys
 import threading
 import time
+import urllib.error
 import urllib.request
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -119,10 +120,10 @@ def _get(url: str, timeout: float = 5.0) -> tuple[int, bytes]:
         return 0, b""
 
 
-def _wait_ok(url: str, procs: list[subprocess.Popen[bytes]], topo: Topology) -> None:
+def _wait_ok(url: str, topo: Topology) -> None:
     end = time.monotonic() + START_TIMEOUT_S
     while _get(url, 2.0)[0] != 200:
-        dead = [p.args for p in procs if p.poll() is not None]
+        dead = [p.args for p in topo.procs if p.poll() is not None]
         if dead or time.monotonic() > end:
             raise AssertionError(f"{url} not ready (exited: {dead})\n{topo.tail_logs()}")
         time.sleep(0.2)
@@ -193,14 +194,14 @@ def topology(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Topology]:
             proc = _start(topo, argv, env, f"server-{k + 1}")
             topo.replicas.append(Replica(http, grpc_port, env, proc, topo.logs[-1]))
         for r in topo.replicas:
-            _wait_ok(f"{r.url}/readyz", topo.procs, topo)
+            _wait_ok(f"{r.url}/readyz", topo)
         envoy_yaml = topo.staging / "envoy.yaml"
         envoy_yaml.write_text(yaml.safe_dump(_envoy_config(topo, free_port())))
         proxy_cmd = cfg["services"]["proxy"]["command"]
         argv = [str(envoy_binary())] + [
             str(envoy_yaml) if a == "/etc/envoy/envoy.yaml" else a for a in proxy_cmd[1:]]
         _start(topo, [*argv, "--disable-hot-restart"], {"PATH": os.environ["PATH"]}, "proxy")
-        _wait_ok(f"http://127.0.0.1:{topo.proxy_http}/readyz", topo.procs, topo)
+        _wait_ok(f"http://127.0.0.1:{topo.proxy_http}/readyz", topo)
         yield topo
     finally:
         for proc in topo.procs:
