@@ -135,7 +135,10 @@ def hand_urdf() -> Path:
 
 
 class Gripper:
-    """The hand in `world`. Reuses one body across trials and world resets."""
+    """The hand in `world`: one body, reused across trials and parked between them.
+
+    After `world.reset()` (which deletes every body) the next `execute` loads a new hand;
+    states saved before that cannot be restored afterwards (different bodies)."""
 
     def __init__(self, world: World) -> None:
         self.world = world
@@ -144,14 +147,13 @@ class Gripper:
 
     def _spawn(self) -> None:
         c = self.world.client
-        park = Transform.from_translation(PARK_POSITION)
         self.body = c.loadURDF(str(hand_urdf()), PARK_POSITION, [0, 0, 0, 1])
+        # PyBullet poses the base at its centre of mass; the TCP is defined on the link.
         pos, orn = c.getDynamicsInfo(self.body, -1)[3:5]
-        self._T_link_com = Transform.from_pose(pos, orn)
-        self._T_tcp_com = T_LINK_TCP.inverse() * self._T_link_com
+        self._T_tcp_com = T_LINK_TCP.inverse() * Transform.from_pose(pos, orn)
         self.joints = [i for i in range(c.getNumJoints(self.body))
                        if c.getJointInfo(self.body, i)[2] == pybullet.JOINT_PRISMATIC]
-        T_world_com = park * T_LINK_TCP.inverse() * self._T_link_com
+        T_world_com = Transform.from_translation(PARK_POSITION) * self._T_tcp_com
         self.constraint = c.createConstraint(
             self.body, -1, -1, -1, pybullet.JOINT_FIXED, [0, 0, 0],
             parentFramePosition=[0, 0, 0], childFramePosition=T_world_com.translation.tolist(),
