@@ -35,6 +35,7 @@ import os
 import sys
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Self
@@ -465,10 +466,18 @@ def _results(cfg: EvalConfig, tasks: list[tuple[ModelRef, int, int, str | None]]
         finally:
             runner.close()
         return
-    ctx = multiprocessing.get_context("spawn")
-    with ctx.Pool(min(cfg.workers, len(tasks)), initializer=_worker_init,
-                  initargs=(cfg.to_dict(),)) as pool:
-        yield from pool.imap_unordered(_worker_run, tasks)
+    # spawn, not fork: PyBullet and Open3D hold threads and native state that a forked
+    # child must not inherit. A worker that dies (or fails to start) breaks the pool with
+    # an error instead of being respawned forever.
+    pool = ProcessPoolExecutor(min(cfg.workers, len(tasks)),
+                               mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_worker_init, initargs=(cfg.to_dict(),))
+    try:
+        futures = [pool.submit(_worker_run, t) for t in tasks]
+        for f in as_completed(futures):
+            yield f.result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 # --------------------------------------------------------------------------- the run

@@ -1,0 +1,122 @@
+"""Clutter-removal evaluation against a live server (random-initialised checkpoints):
+valid logs and summary, identical scenes for every model and worker count, the CLI over
+gRPC, and the protocol lock on resume."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+from evalsetup import eval_config
+
+from vgiga_sim import evaluate
+
+GRASP_KEYS = {"model", "seed", "round", "step", "position", "orientation", "quality",
+              "success", "outcome", "model_version", "model_digest", "latency_ms"}
+
+
+def _strip_timing(rec: dict) -> dict:
+    """A round record without wall-clock fields (which differ run to run)."""
+    rec = dict(rec)
+    for k in ("seconds", "retries"):
+        rec.pop(k)
+    rec["requests"] = [{k: v for k, v in q.items() if k != "latency_ms"}
+                       for q in rec["requests"]]
+    rec["steps"] = [{k: v for k, v in s.items()
+                     if k not in ("latency_ms", "server_timing_ms", "integration_s")}
+                    for s in rec["steps"]]
+    return rec
+
+
+def test_one_round_writes_valid_logs_and_summary(live_server, tmp_path):
+    out = tmp_path / "run"
+    summary = evaluate.run_evaluation(eval_config(live_server.url, out))
+    assert list(summary) == ["vgiga"]  # the server's default model
+    s = summary["vgiga"]
+    assert s["seeds"] == [0] and s["rounds"] == 1 and s["missing_rounds"] == 0
+    assert s["versions"] == [1]
+
+    rec = json.loads((out / "rounds" / "vgiga" / "0-0.json").read_text())
+    assert rec["objects"] >= 1
+    assert rec["end"] in {"cleared", "consecutive_failures", "no_detection", "empty_cloud"}
+    assert rec["attempts"] == len(rec["steps"]) and rec["successes"] <= rec["attempts"]
+    assert len(rec["requests"]) >= rec["attempts"]
+
+    lines = [json.loads(x) for x in (out / "grasps.jsonl").read_text().splitlines()]
+    assert len(lines) == rec["attempts"] == s["attempts"]
+    for g in lines:
+        assert set(g) >= GRASP_KEYS
+        assert 0.0 <= g["quality"] <= 1.0 and g["latency_ms"] > 0
+        assert len(g["position"]) == 3 and len(g["orientation"]) == 4
+    assert [g["step"] for g in lines] == list(range(len(lines)))
+
+    rows = list(csv.DictReader((out / "rounds.csv").open()))
+    assert len(rows) == 1 and int(rows[0]["attempts"]) == rec["attempts"]
+
+    doc = json.loads((out / "summary.json").read_text())
+    gsr, dr = doc["models"]["vgiga"]["gsr"], doc["models"]["vgiga"]["dr"]
+    expect_gsr = 100 * rec["successes"] / rec["attempts"] if rec["attempts"] else 0.0
+    assert gsr["val"] == pytest.approx([expect_gsr]) and gsr["std"] == 0.0
+    assert dr["val"] == pytest.approx([100 * rec["successes"] / rec["objects"]])
+    assert doc["object_set"] == "pile/test" and doc["config"]["noise"] == "dex"
+    assert (out / "table.md").read_text().startswith("| Method | Pile GSR (%) | Pile DR (%) |")
+    report = (out / "report.md").read_text()
+    assert "## Table I" in report and "![grasps](grasps.png)" in report
+    assert list((out / "figures" / "vgiga").glob("0-0-0.npz"))
+
+    # A rerun has nothing left to do and leaves the finished round untouched.
+    before = (out / "rounds" / "vgiga" / "0-0.json").read_bytes()
+    again = evaluate.run_evaluation(eval_config(live_server.url, out))
+    assert again["vgiga"]["gsr"] == s["gsr"]
+    assert (out / "rounds" / "vgiga" / "0-0.json").read_bytes() == before
+
+
+def test_models_see_identical_scenes_whatever_the_worker_count(live_server, tmp_path):
+    cfg = eval_config(live_server.url, tmp_path / "w1", rounds=1, models=["vgiga", "giga:1"],
+                      figure_steps=0)
+    evaluate.run_evaluation(cfg)
+    evaluate.run_evaluation({**cfg, "out": str(tmp_path / "w2"), "workers": 2})
+    for r in range(1):
+        a = json.loads((tmp_path / "w1" / "rounds" / "vgiga" / f"0-{r}.json").read_text())
+        b = json.loads((tmp_path / "w1" / "rounds" / "giga-v1" / f"0-{r}.json").read_text())
+        assert a["scene_seed"] == b["scene_seed"] == evaluate.scene_seed(0, r)
+        assert a["scene"] == b["scene"] and a["objects"] == b["objects"]
+        # Two processes reproduce the one-process run exactly (same scenes, same grasps).
+        for label in ("vgiga", "giga-v1"):
+            one = json.loads((tmp_path / "w1" / "rounds" / label / f"0-{r}.json").read_text())
+            two = json.loads((tmp_path / "w2" / "rounds" / label / f"0-{r}.json").read_text())
+            assert _strip_timing(one) == _strip_timing(two)
+    rounds_csv = [(row["model"], row["round"])
+                  for row in csv.DictReader((tmp_path / "w2" / "rounds.csv").open())]
+    assert rounds_csv == [("vgiga", "0"), ("giga-v1", "0")]
+    table = (tmp_path / "w2" / "table.md").read_text().splitlines()
+    assert [line.split("|")[1].strip() for line in table[2:]] == ["vgiga", "giga-v1"]
+
+
+def test_cli_over_grpc_prints_the_summary(live_server, tmp_path):
+    out = tmp_path / "cli"
+    proc = subprocess.run(
+        [sys.executable, "-m", "vgiga.cli", "evaluate", "--server", live_server.grpc, "--grpc",
+         "--model", "giga", "--rounds", "1", "--seeds", "3", "--out", str(out),
+         "--num-samples", "2", "--max-grasps", "8", "--no-progress", "--figure-steps", "0"],
+        capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("giga: GSR ")
+    assert json.loads((out / "config.json").read_text())["transport"] == "grpc"
+    assert (out / "rounds" / "giga" / "3-0.json").exists()
+
+
+def test_unknown_model_and_changed_protocol_are_refused(live_server, tmp_path):
+    with pytest.raises(evaluate.EvaluationError, match="no model 'nope'; it serves: giga, vgiga"):
+        evaluate.run_evaluation(eval_config(live_server.url, tmp_path / "a", models=["nope"]))
+    with pytest.raises(evaluate.EvaluationError, match="has no version 7"):
+        evaluate.run_evaluation(eval_config(live_server.url, tmp_path / "a", models=["giga:7"]))
+    out = tmp_path / "b"
+    (out).mkdir()
+    (out / "config.json").write_text(json.dumps(
+        evaluate.EvalConfig.from_dict(eval_config(live_server.url, out)).to_dict()))
+    with pytest.raises(evaluate.EvaluationError, match="noise: was 'dex', now 'none'"):
+        evaluate.run_evaluation(eval_config(live_server.url, out, noise="none"))
+    with pytest.raises(ValueError, match="unknown EvalConfig keys \\['roundz'\\]"):
+        evaluate.EvalConfig.from_dict({"server": "x", "out": "y", "roundz": 3})

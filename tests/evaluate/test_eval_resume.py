@@ -1,0 +1,121 @@
+"""A server killed mid-run: finished rounds are kept, failures recorded, and a rerun
+waits for the server to come back and resumes where the first run stopped."""
+
+import json
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from evalsetup import eval_config
+from serverproc import Server, start_server
+
+from vgiga_client import errors
+from vgiga_sim import evaluate
+
+
+def _run_in_thread(cfg: dict) -> tuple[threading.Thread, dict]:
+    result: dict = {}
+
+    def target() -> None:
+        try:
+            result["summary"] = evaluate.run_evaluation(cfg)
+        except Exception as exc:
+            result["error"] = exc
+
+    t = threading.Thread(target=target, daemon=True)
+    t.start()
+    return t, result
+
+
+def _wait_for(path: Path, thread: threading.Thread, timeout: float = 120.0) -> None:
+    end = time.monotonic() + timeout
+    while not path.exists():
+        assert thread.is_alive(), "the run ended before writing " + str(path)
+        assert time.monotonic() < end, f"{path} did not appear"
+        time.sleep(0.02)
+
+
+def _kill(server: Server) -> None:
+    server.proc.kill()
+    server.proc.wait(10)
+
+
+def _restart(repo: Path, log: Path, like: Server) -> Server:
+    return start_server(repo, log, "--http-port", str(like.http_port),
+                        "--grpc-port", str(like.grpc_port))
+
+
+def test_server_killed_mid_run_keeps_rounds_and_the_run_resumes(model_repo, tmp_path):
+    out = tmp_path / "run"
+    rounds = out / "rounds" / "vgiga"
+    first = start_server(model_repo, tmp_path / "a.log")
+    try:
+        cfg = eval_config(first.url, out, rounds=2, figure_steps=0, retry_budget_s=1.5,
+                          max_failed_rounds=1)
+        thread, result = _run_in_thread(cfg)
+        _wait_for(rounds / "0-0.json", thread)
+        _kill(first)
+        thread.join(120)
+    finally:
+        first.stop()
+    assert isinstance(result.get("error"), evaluate.EvaluationError)
+    assert "rerun the same command to resume" in str(result["error"])
+    kept = (rounds / "0-0.json").read_bytes()
+    assert not (rounds / "0-1.json").exists()
+    failures = [json.loads(x) for x in (out / "failures.jsonl").read_text().splitlines()]
+    assert failures and failures[0]["status"] == "failed"
+    assert "ConnectionFailed" in failures[0]["error"] or "Unavailable" in failures[0]["error"]
+    summary = json.loads((out / "summary.json").read_text())["models"]["vgiga"]
+    assert summary["missing_rounds"] == 1
+    assert "Incomplete run" in (out / "report.md").read_text()
+
+    # Rerun before the server is back: the run waits for it (retry with backoff), skips
+    # the finished round and completes the rest.
+    thread, result = _run_in_thread({**cfg, "retry_budget_s": 120.0})
+    time.sleep(0.5)
+    assert thread.is_alive()  # waiting for the server, not failed
+    second = _restart(model_repo, tmp_path / "b.log", first)
+    try:
+        thread.join(180)
+    finally:
+        second.stop()
+    assert "error" not in result, result.get("error")
+    assert result["summary"]["vgiga"]["rounds"] == 2
+    assert result["summary"]["vgiga"]["missing_rounds"] == 0
+    assert (rounds / "0-0.json").read_bytes() == kept  # finished rounds are never redone
+    recs = [json.loads((rounds / f"0-{r}.json").read_text()) for r in range(2)]
+    lines = [json.loads(x) for x in (out / "grasps.jsonl").read_text().splitlines()]
+    assert [(g["round"], g["step"]) for g in lines] == [
+        (r["round"], s["step"]) for r in recs for s in r["steps"]]  # in order, no duplicates
+    assert "Incomplete run" not in (out / "report.md").read_text()
+
+
+def test_retry_backs_off_exponentially_within_its_budget():
+    calls, waits = [], []
+
+    def flaky() -> str:
+        calls.append(time.monotonic())
+        if len(calls) < 4:
+            raise errors.Unavailable("starting")
+        return "ok"
+
+    assert evaluate.retry_call(flaky, initial_s=0.5, max_s=1.0, budget_s=10.0,
+                               retryable=evaluate.RETRYABLE, sleep=waits.append) == "ok"
+    assert waits == [0.5, 1.0, 1.0]  # doubled, then capped
+
+    def down() -> None:
+        raise errors.ConnectionFailed("refused")
+
+    with pytest.raises(errors.ConnectionFailed):
+        evaluate.retry_call(down, initial_s=0.01, max_s=0.02, budget_s=0.1,
+                            retryable=evaluate.RETRYABLE)
+
+    def bad() -> None:
+        raise errors.InvalidRequest("tsdf: wrong shape")
+
+    waits.clear()
+    with pytest.raises(errors.InvalidRequest):
+        evaluate.retry_call(bad, initial_s=0.5, max_s=1.0, budget_s=10.0,
+                            retryable=evaluate.RETRYABLE, sleep=waits.append)
+    assert waits == []  # a bad request is not retried
