@@ -21,6 +21,7 @@ has z = -normal, and yaw k is `base * Rz(k * pi / K)`.
 from __future__ import annotations
 
 import io
+import os
 import resource
 import time
 from dataclasses import dataclass, field
@@ -260,6 +261,15 @@ def _yaw_quats(base_quats: np.ndarray, k: np.ndarray) -> np.ndarray:
     return rot.as_quat()
 
 
+def _current_rss() -> int:
+    """Resident memory of this process now (bytes; Linux /proc, else the peak)."""
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except OSError:
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
 def _has_broken_mesh(world: World) -> bool:
     for mesh in object_meshes(world):
         try:
@@ -369,6 +379,7 @@ class SceneMaker:
             "early_trial_s": scene.times.early, "full_trial_s": scene.times.full,
             "objects": len(spec.objects), "attempts": attempt + 1,
             "peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+            "rss_bytes": _current_rss(), "pid": os.getpid(),
         }
         return SceneResult(index, scene_id(cfg.master_seed, index), spec.to_json(),
                            buf.getvalue(), counts, stats)

@@ -26,6 +26,7 @@ import sys
 import time
 import traceback
 from collections import deque
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -406,10 +407,12 @@ def validate_objects(config: GenerateConfig) -> None:
 
 
 def generate(config: GenerateConfig, out: Path, *, workers: int = 1, resume: bool = False,
-             ray_address: str | None = None, progress: bool = True, command: str = ""
-             ) -> Dataset:
+             ray_address: str | None = None, progress: bool = True, command: str = "",
+             on_scene: Callable[[SceneResult], None] | None = None) -> Dataset:
     """Make (or continue) the dataset `config` describes in `out`; returns the Dataset
-    with its counts. KeyboardInterrupt leaves every finished scene and a true manifest."""
+    with its counts. `on_scene` sees every finished scene after it is written (timings
+    and memory are in its `stats`). KeyboardInterrupt leaves every finished scene and a
+    true manifest."""
     config = config.resolved()
     if workers < 1:
         raise ValueError(f"--workers must be >= 1, got {workers}")
@@ -428,6 +431,8 @@ def generate(config: GenerateConfig, out: Path, *, workers: int = 1, resume: boo
 
         def on_result(result: SceneResult) -> None:
             data.add(result)
+            if on_scene is not None:
+                on_scene(result)
             bar.update(result.counts["grasp_points"])
             c = data.counts
             bar.set_postfix(scenes=f"{c['scenes']}/{config.num_scenes}",

@@ -124,8 +124,8 @@ def check_mesh(mesh_path: str | Path) -> None:
     mesh_hulls(str(Path(mesh_path).resolve()))
 
 
-def _world_hulls(obj: ObjectMesh) -> list[np.ndarray]:
-    """Facet equations of the object's part hulls in the world frame."""
+def _world_hulls(obj: ObjectMesh) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """(facet equations, AABB lower, AABB upper) of the object's part hulls in the world."""
     scale = np.asarray(obj.scale, dtype=np.float64)
     if scale.shape != (3,) or not (scale > 0).all():
         raise ValueError(f"mesh scale must be 3 positive numbers, got {obj.scale!r}")
@@ -133,23 +133,23 @@ def _world_hulls(obj: ObjectMesh) -> list[np.ndarray]:
     if T.shape != (4, 4):
         raise ValueError(f"mesh pose must be a 4x4 matrix, got shape {T.shape}")
     R, t = T[:3, :3], T[:3, 3]
+    path = str(Path(obj.mesh_file).resolve())
     out = []
-    for eq in mesh_hulls(str(Path(obj.mesh_file).resolve())):
+    for eq, verts in zip(mesh_hulls(path), _mesh_parts(path), strict=True):
         # Plane n.x + d = 0 in file units; x_file = S^-1 R^T (x_world - t).
         n_world = (eq[:, :3] / scale) @ R.T
         d_world = eq[:, 3] - n_world @ t
         norm = np.linalg.norm(n_world, axis=1, keepdims=True)
-        out.append(np.hstack([n_world, d_world[:, None]]) / norm)
+        world = (verts * scale) @ R.T + t
+        out.append((np.hstack([n_world, d_world[:, None]]) / norm, world.min(axis=0),
+                    world.max(axis=0)))
     return out
 
 
 def _world_vertices_bounds(obj: ObjectMesh) -> tuple[np.ndarray, np.ndarray]:
-    """World AABB (lower, upper) of an object from its hulls' vertices."""
-    v = np.vstack(_mesh_parts(str(Path(obj.mesh_file).resolve())))
-    v = v * np.asarray(obj.scale, dtype=np.float64)
-    T = np.asarray(obj.pose, dtype=np.float64)
-    w = v @ T[:3, :3].T + T[:3, 3]
-    return w.min(axis=0), w.max(axis=0)
+    """World AABB (lower, upper) of an object from its parts' vertices."""
+    hulls = _world_hulls(obj)
+    return (np.min([h[1] for h in hulls], axis=0), np.max([h[2] for h in hulls], axis=0))
 
 
 def points_inside(points: np.ndarray, objects: Sequence[ObjectMesh]) -> np.ndarray:
@@ -159,12 +159,12 @@ def points_inside(points: np.ndarray, objects: Sequence[ObjectMesh]) -> np.ndarr
         raise ValueError(f"points must have shape (N, 3), got {p.shape}")
     inside = np.zeros(len(p), dtype=bool)
     for obj in objects:
-        for eq in _world_hulls(obj):
-            todo = ~inside
-            if not todo.any():
-                return inside
-            q = p[todo]
-            inside[todo] = (q @ eq[:, :3].T + eq[:, 3] <= _INSIDE_TOL).all(axis=1)
+        for eq, lower, upper in _world_hulls(obj):
+            # Only points in the part's bounding box (and not yet inside) need the facets.
+            todo = np.flatnonzero(~inside & np.all((p >= lower - _INSIDE_TOL)
+                                                   & (p <= upper + _INSIDE_TOL), axis=1))
+            if len(todo):
+                inside[todo] = (p[todo] @ eq[:, :3].T + eq[:, 3] <= _INSIDE_TOL).all(axis=1)
     return inside
 
 
