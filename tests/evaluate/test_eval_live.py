@@ -7,10 +7,11 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 from evalsetup import eval_config
 
-from vgiga_sim import evaluate
+from vgiga_sim import diversity, evaluate
 
 GRASP_KEYS = {"model", "seed", "round", "step", "position", "orientation", "quality",
               "success", "outcome", "model_version", "model_digest", "latency_ms"}
@@ -120,3 +121,24 @@ def test_unknown_model_and_changed_protocol_are_refused(live_server, tmp_path):
         evaluate.run_evaluation(eval_config(live_server.url, out, noise="none"))
     with pytest.raises(ValueError, match="unknown EvalConfig keys \\['roundz'\\]"):
         evaluate.EvalConfig.from_dict({"server": "x", "out": "y", "roundz": 3})
+
+
+def test_tiny_diversity_run_writes_metrics_and_plots(live_server, tmp_path):
+    cfg = {"server": live_server.url, "out": str(tmp_path), "models": ["vgiga", "giga"],
+           "scenes": 1, "gt_points": 6, "max_grasps": 6, "top_k": 3, "num_samples": 3,
+           "min_quality": 0.0, "temperatures": [0.0, 1.0], "progress": False}
+    result = diversity.run_diversity(cfg)
+    assert len(result["scenes"]) == 1 and result["scenes"][0]["gt_points"] == 6
+    gt = np.load(next((tmp_path / "gt").glob("*.npz")))
+    assert gt["positions"].shape[0] == result["gt_total"] == result["scenes"][0]["gt"]
+    for label in ("vgiga", "giga"):
+        m = result["models"][label]
+        assert 0.0 <= m["coverage"] <= 1.0 and 0.0 <= m["precision"] <= 1.0
+        assert m["returned"] <= 6 and m["distinct"] <= m["returned"]
+        assert len(m["curve"]["k"]) == m["returned"]
+        assert [p["temperature"] for p in result["sweep"][label]] == [0.0, 1.0]
+    # The deterministic model returns one grasp per centre, so it has no spread.
+    assert result["models"]["giga"]["spread_deg"] == 0.0
+    report = (tmp_path / "report.md").read_text()
+    assert "## Diversity" in report and "![trade-off](tradeoff.png)" in report
+    assert (tmp_path / "success_coverage.png").stat().st_size > 1000
