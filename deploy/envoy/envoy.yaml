@@ -25,6 +25,9 @@ static_resources:
     - name: rest
       address:
         socket_address: {address: 0.0.0.0, port_value: 8000}
+      # A retry replays the request, so Envoy keeps its body, up to this limit; above the
+      # server's own cap (VGIGA_MAX_BODY_BYTES, 2 MiB by default) so every request can be.
+      per_connection_buffer_limit_bytes: 4194304
       filter_chains:
         - filters:
             - name: envoy.filters.network.http_connection_manager
@@ -58,6 +61,9 @@ static_resources:
     - name: grpc
       address:
         socket_address: {address: 0.0.0.0, port_value: 50051}
+      # A retry replays the request, so Envoy keeps its body, up to this limit; above the
+      # server's own cap (VGIGA_MAX_BODY_BYTES, 2 MiB by default) so every request can be.
+      per_connection_buffer_limit_bytes: 4194304
       filter_chains:
         - filters:
             - name: envoy.filters.network.http_connection_manager

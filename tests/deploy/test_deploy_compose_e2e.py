@@ -263,6 +263,7 @@ def test_proxy_balances_each_grpc_request(topology: Topology) -> None:
             assert client.detect(tsdf, seed=i, max_grasps=4).model.name == MODEL
     after = [_requests_by(r.url, "grpc", GRPC_DETECT).get("OK", 0.0) for r in topology.replicas]
     served = [a - b for a, b in zip(after, before, strict=True)]
+    print(f"gRPC requests of one client per replica through Envoy: {served}")
     assert sum(served) == 6
     assert all(n >= 2 for n in served), f"requests per replica: {served}"
 
@@ -386,6 +387,8 @@ def test_model_swap_under_load_fails_no_request(topology: Topology) -> None:
         hupped = time.monotonic()
         traffic.wait_answers(6, after=hupped)
 
+    print(f"swap under load: {len(traffic.answers)} answers, {len(traffic.errors)} failed, "
+          f"versions {sorted({v for _, _, v in traffic.answers})}")
     assert traffic.errors == [], traffic.errors[:5]
     after_reload = {v for t, _, v in traffic.answers if reloaded < t < hup_sent}
     after_hup = {v for t, _, v in traffic.answers if t > hupped}
@@ -407,6 +410,8 @@ def test_replica_stopped_under_load_fails_no_request(topology: Topology) -> None
         stopped = time.monotonic()
         before = _requests_by(survivor.url, "grpc", GRPC_DETECT).get("OK", 0.0)
         traffic.wait_answers(6, after=stopped)
+    print(f"replica stopped under load: drained in {stopped - start:.1f} s, "
+          f"{len(traffic.answers)} answers, {len(traffic.errors)} failed")
     assert code == 0, f"the replica exited {code}\n{victim.log.read_text()[-3000:]}"
     assert stopped - start < grace
     assert traffic.errors == [], traffic.errors[:5]

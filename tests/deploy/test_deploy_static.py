@@ -193,6 +193,10 @@ def test_envoy_balances_compose_replicas_per_request(compose: dict[str, Any]) ->
     listeners = {ls["name"]: ls["address"]["socket_address"]["port_value"]
                  for ls in cfg["static_resources"]["listeners"]}
     assert listeners == {"rest": PORTS["http"], "grpc": PORTS["grpc"]}
+    from vgiga_service.settings import Settings
+
+    for ls in cfg["static_resources"]["listeners"]:  # retries need the whole body kept
+        assert ls["per_connection_buffer_limit_bytes"] >= Settings().max_body_bytes
     assert {p["target"] for p in proxy["ports"]} == set(PORTS.values())
     clusters = {c["name"]: c for c in cfg["static_resources"]["clusters"]}
     for kind, cluster in (("http", clusters["vgiga_rest"]), ("grpc", clusters["vgiga_grpc"])):
