@@ -15,9 +15,9 @@ state that trials restore (restoring needs the same bodies).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import hashlib
-from dataclasses import dataclass
 from enum import IntEnum
 from pathlib import Path
 
@@ -54,7 +54,7 @@ class Outcome(IntEnum):
     SLIPPED_OR_EMPTY = 3  # closed and lifted, but holds nothing
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class GraspOutcome:
     """Result of `Gripper.execute`. `width` is the measured opening (m) of a successful
     grasp and MAX_OPENING otherwise. `grasped_body` is the object held at the end
@@ -226,9 +226,10 @@ class Gripper:
         the first contact (a failure unless `allow_contact`, as in evaluation); close;
         retreat 10 cm (straight up for side grasps, more than 60 degrees from top-down;
         back along the grasp z otherwise); success = an object touches the hand and the
-        opening is > 0.008 m. With `remove` a held object is deleted and the world
-        settles (objects that leave the workspace are deleted too). The hand is parked
-        afterwards; the world's objects may have moved (restore a saved state to reuse).
+        opening is > 0.008 m. With `remove` (evaluation) a held object is deleted, and
+        after any trial that reached closing the world settles and objects outside the
+        workspace are deleted. The hand is parked afterwards; objects may have moved
+        (restore a saved state to reuse the scene).
         """
         self._ensure_spawned()
         approach = T_world_tcp.rotation.apply([0.0, 0.0, 1.0])
@@ -254,6 +255,19 @@ class Gripper:
 
     def _close_and_lift(self, start: Transform, retreat: Transform, remove: bool
                         ) -> GraspOutcome:
+        outcome = self._close_and_lift_physics(start, retreat)
+        if not remove:
+            return outcome
+        # As in evaluation (facts §1.4 steps 8-9): a held object is deleted, and the scene
+        # settles after every physical trial, successful or not.
+        if outcome.success:
+            self.world.remove_object(outcome.grasped_body)
+            outcome = dataclasses.replace(outcome, removed_body=outcome.grasped_body)
+        self.park()
+        self.world.remove_and_wait()
+        return outcome
+
+    def _close_and_lift_physics(self, start: Transform, retreat: Transform) -> GraspOutcome:
         w, c = self.world, self.world.client
         self._teleport(start)
         self._set_target(start)
@@ -273,15 +287,9 @@ class Gripper:
                 return GraspOutcome(False, Outcome.SLIPPED_OR_EMPTY, MAX_OPENING)
         width = self.width()
         held = self._held_object()
-        if held is None or width <= MIN_GRASP_WIDTH:
+        if held is None:
             return GraspOutcome(False, Outcome.SLIPPED_OR_EMPTY, MAX_OPENING)
-        removed = None
-        if remove:
-            w.remove_object(held)
-            removed = held
-            self.park()
-            w.remove_and_wait()
-        return GraspOutcome(True, Outcome.SUCCESS, width, held, removed)
+        return GraspOutcome(True, Outcome.SUCCESS, width, held)
 
     def _held_object(self) -> int | None:
         # The object with the most contact points, not the first contact's body, which

@@ -158,6 +158,16 @@ def test_sim_remove_deletes_the_grasped_object(box_world) -> None:
     assert world.num_objects == 0
 
 
+def test_sim_remove_settles_and_cleans_up_after_a_failed_trial(box_world) -> None:
+    world, gripper, half = box_world
+    model = next(iter(world.objects.values())).model
+    stray = world.add_object(model, 1.0, Transform.from_translation(
+        [0.33, 0.15, grid.TABLE_HEIGHT + half[2]]))
+    out = gripper.execute(Transform(TOP_DOWN, np.array([0.06, 0.24, 0.15])), remove=True)
+    assert out.reason is Outcome.SLIPPED_OR_EMPTY and out.removed_body is None
+    assert stray.body not in world.objects and world.num_objects == 1
+
+
 def test_sim_side_grasp_lifts_straight_up(box_world) -> None:
     """Approach along world +x (90 degrees from top-down): retreat goes up, not back."""
     world, gripper, half = box_world
