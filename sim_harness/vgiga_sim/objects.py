@@ -222,16 +222,17 @@ def primitives_dir() -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     for name, kind, dims in _primitive_specs():
         text = _box_obj(*dims) if kind == "box" else _cylinder_obj(*dims)
-        write_text_atomic(folder / f"{name}.obj", text)
-    write_text_atomic(folder / "DONE", "")
+        write_atomic(folder / f"{name}.obj", text)
+    write_atomic(folder / "DONE", "")
     return folder
 
 
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write `text` to `path` through a temporary file in the same folder."""
+def write_atomic(path: Path, data: str | bytes) -> None:
+    """Write `data` to `path` through a temporary file in the same folder, so readers
+    never see a partial file."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
+    with os.fdopen(fd, "wb") as f:
+        f.write(data.encode() if isinstance(data, str) else data)
     os.replace(tmp, path)
 
 

@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import argparse
 import io
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -20,6 +18,7 @@ from vgiga_sim.camera import (
     render,
 )
 from vgiga_sim.noise import apply_noise
+from vgiga_sim.objects import write_atomic
 from vgiga_sim.scenes import SceneSpec, build_scene, generate_scene
 from vgiga_sim.transform import Transform
 from vgiga_sim.tsdf import observe
@@ -39,13 +38,6 @@ def parse_views(text: str) -> list[Transform]:
     raise ValueError(f"--views must be 'side' or 'circle:N' with N >= 1, got {text!r}")
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
-
-
 def save_picture(path: Path, rgb: np.ndarray) -> None:
     """Write an RGB image (H, W, 3) uint8 as PNG (temporary name, then rename)."""
     import matplotlib
@@ -55,7 +47,7 @@ def save_picture(path: Path, rgb: np.ndarray) -> None:
 
     buf = io.BytesIO()
     plt.imsave(buf, rgb, format="png")
-    _write_atomic(path, buf.getvalue())
+    write_atomic(path, buf.getvalue())
 
 
 def scene_command(args: argparse.Namespace) -> int:
@@ -90,7 +82,7 @@ def scene_command(args: argparse.Namespace) -> int:
     spec.save(out / "scene.json")
     buf = io.BytesIO()
     np.save(buf, values.astype(np.float32))
-    _write_atomic(out / "tsdf.npy", buf.getvalue())
+    write_atomic(out / "tsdf.npy", buf.getvalue())
     save_picture(out / "scene.png", rgb)
     print(f"{spec.kind} scene, seed {spec.seed}, object set {spec.object_set}: "
           f"{len(spec.objects)} objects ({spec.requested} requested)")

@@ -10,8 +10,6 @@ from the spec without physics, so a spec file is all one needs to reproduce a sc
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -21,7 +19,13 @@ import pybullet
 from scipy.spatial.transform import Rotation
 
 from vgiga_proto import grid
-from vgiga_sim.objects import ObjectModel, ObjectSet, get_object_set, object_color
+from vgiga_sim.objects import (
+    ObjectModel,
+    ObjectSet,
+    get_object_set,
+    object_color,
+    write_atomic,
+)
 from vgiga_sim.transform import Transform
 from vgiga_sim.world import ObjectInstance, World
 
@@ -61,34 +65,40 @@ class SceneSpec:
     version: int = SPEC_VERSION
 
     def to_json(self) -> str:
-        d = asdict(self)
-        return json.dumps(d, indent=2)
+        return json.dumps(asdict(self), indent=2)
 
     @classmethod
     def from_json(cls, text: str) -> SceneSpec:
+        """Parse a spec; unknown or missing keys and other versions are errors."""
         d = json.loads(text)
         if d.get("version") != SPEC_VERSION:
             raise ValueError(f"scene spec version {d.get('version')!r}; this code reads "
                              f"version {SPEC_VERSION}")
-        known = {"kind", "object_set", "seed", "requested", "objects", "version"}
-        if set(d) - known:
-            raise ValueError(f"unknown scene spec keys {sorted(set(d) - known)}")
-        objs = tuple(SceneObject(o["name"], o["source"], float(o["scale"]),
-                                 tuple(o["position"]), tuple(o["orientation"]))
-                     for o in d["objects"])
-        return cls(d["kind"], d["object_set"], int(d["seed"]), int(d["requested"]), objs)
+        _check_keys("scene spec", d, {"kind", "object_set", "seed", "requested", "objects",
+                                      "version"})
+        objs = []
+        for o in d["objects"]:
+            _check_keys("scene spec object", o, {"name", "source", "scale", "position",
+                                                 "orientation"})
+            objs.append(SceneObject(o["name"], o["source"], float(o["scale"]),
+                                    tuple(o["position"]), tuple(o["orientation"])))
+        return cls(d["kind"], d["object_set"], int(d["seed"]), int(d["requested"]),
+                   tuple(objs))
 
     def save(self, path: str | Path) -> None:
         """Write as JSON (temporary name, then rename)."""
-        path = Path(path)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-        with os.fdopen(fd, "w") as f:
-            f.write(self.to_json())
-        os.replace(tmp, path)
+        write_atomic(Path(path), self.to_json())
 
     @classmethod
     def load(cls, path: str | Path) -> SceneSpec:
         return cls.from_json(Path(path).read_text())
+
+
+def _check_keys(what: str, d: dict, keys: set[str]) -> None:
+    if set(d) - keys:
+        raise ValueError(f"unknown {what} keys {sorted(set(d) - keys)}")
+    if keys - set(d):
+        raise ValueError(f"{what} is missing {sorted(keys - set(d))}")
 
 
 @dataclass(frozen=True)

@@ -78,6 +78,12 @@ def test_sim_spec_rejects_unknown_keys_and_versions() -> None:
         SceneSpec.from_json(json.dumps({**d, "colour": 1}))
     with pytest.raises(ValueError, match="version"):
         SceneSpec.from_json(json.dumps({**d, "version": 99}))
+    with pytest.raises(ValueError, match="missing"):
+        SceneSpec.from_json(json.dumps({k: v for k, v in d.items() if k != "seed"}))
+    obj = {"name": "a", "source": "b.obj", "scale": 1.0, "position": [0, 0, 0],
+           "orientation": [0, 0, 0, 1], "mass": 2}
+    with pytest.raises(ValueError, match="object keys"):
+        SceneSpec.from_json(json.dumps({**d, "objects": [obj]}))
 
 
 def test_sim_unknown_kind_lists_the_known_ones() -> None:
