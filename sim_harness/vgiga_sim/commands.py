@@ -27,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "(default: the kind's test set)")
     p.add_argument("--seed", type=int, default=0, help="seed of everything in the scene")
     p.add_argument("--count", type=int, default=5, help="objects requested")
-    p.add_argument("--out", required=True, help="output folder (created if missing)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created if missing)")
     p.add_argument("--noise", default="none", help="depth noise: none, dex, trans or norm")
     p.add_argument("--views", default="side",
                    help="'side' (GIGA's single evaluation side view) or 'circle:N' "
