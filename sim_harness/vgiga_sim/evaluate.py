@@ -326,12 +326,16 @@ class RoundRunner:
 
     def run(self, model: ModelRef, seed: int, round_id: int, figure_dir: Path | None
             ) -> dict[str, Any]:
-        """Play one round; the record written to rounds/<model>/<seed>-<round>.json."""
+        """Play one round; the record written to rounds/<model>/<seed>-<round>.json.
 
+        `phases_s` splits its wall time: scene generation, observation (render, noise, both
+        fusions), detect requests (client side, retries included) and grasp execution."""
         cfg = self.cfg
         t_start = time.perf_counter()
+        phases = dict.fromkeys(("scene", "observe", "detect", "execute"), 0.0)
         s_seed = scene_seed(seed, round_id)
         spec = generate_scene(self.world, cfg.scene, cfg.num_objects, s_seed, cfg.object_set)
+        phases["scene"] = time.perf_counter() - t_start
         objects = self.world.num_objects
         rng = np.random.default_rng(noise_seed(seed, round_id))
         rule = metrics.ConsecutiveFailures(cfg.max_consecutive_failures)
@@ -355,12 +359,16 @@ class RoundRunner:
                 end = "step_limit"
                 break
             capture = figure_dir is not None and step < cfg.figure_steps
+            t0 = time.perf_counter()
             volume, cloud_points, integration_s, rgb = self.observe(rng, rgb=capture)
+            phases["observe"] += time.perf_counter() - t0
             if cloud_points == 0:
                 end = "empty_cloud"
                 break
+            t0 = time.perf_counter()
             resp, latency_ms = self.detect(model, volume, detect_seed(seed, round_id, step),
                                            retries)
+            phases["detect"] += time.perf_counter() - t0
             requests.append({"step": step, "latency_ms": latency_ms,
                              "num_grasps": len(resp.grasps), "model_version": resp.model.version})
             if not resp.grasps:
@@ -371,7 +379,9 @@ class RoundRunner:
                 break
             g = resp.grasps[0]
             pose = Transform.from_pose(g.position, g.orientation)
+            t0 = time.perf_counter()
             outcome = self.gripper.execute(pose, remove=True, allow_contact=True)
+            phases["execute"] += time.perf_counter() - t0
             success = bool(outcome.success)
             successes += int(success)
             rule.record(success)
@@ -404,6 +414,7 @@ class RoundRunner:
             "scene": json.loads(spec.to_json()), "objects": objects,
             "attempts": len(steps), "successes": successes, "end": end, "steps": steps,
             "requests": requests, "retries": retries, "seconds": time.perf_counter() - t_start,
+            "phases_s": phases,
         }
 
     def _snapshot(self, figure_dir: Path, model: ModelRef, seed: int, round_id: int, step: int,

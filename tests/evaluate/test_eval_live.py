@@ -20,7 +20,7 @@ GRASP_KEYS = {"model", "seed", "round", "step", "position", "orientation", "qual
 def _strip_timing(rec: dict) -> dict:
     """A round record without wall-clock fields (which differ run to run)."""
     rec = dict(rec)
-    for k in ("seconds", "retries"):
+    for k in ("seconds", "retries", "phases_s"):
         rec.pop(k)
     rec["requests"] = [{k: v for k, v in q.items() if k != "latency_ms"}
                        for q in rec["requests"]]
