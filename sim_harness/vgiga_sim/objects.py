@@ -273,17 +273,22 @@ def get_object_set(name_or_path: str) -> ObjectSet:
 
 
 def folder_object_set(folder: Path, base_scale: float = 1.0) -> ObjectSet:
-    """Every `.urdf` and `.obj` file directly in `folder` (sorted), at `base_scale`.
-    User meshes are taken to be in metres already."""
-    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in (".urdf", ".obj"))
+    """A user's objects, at `base_scale` (their meshes are taken to be in metres): the
+    `.urdf` files in `folder` or in its immediate sub-folders if there are any (meshes
+    beside them belong to them), otherwise the `.obj` files in `folder`. Sorted by path."""
+    files = sorted([*folder.glob("*.urdf"), *folder.glob("*/*.urdf")])
+    if not files:
+        files = sorted(folder.glob("*.obj"))
     if not files:
         raise ObjectLoadError(f"object folder {folder} contains no .urdf or .obj files")
     for p in files:
-        if p.suffix.lower() == ".obj":
+        if p.suffix == ".obj":
             mesh_bounds(p.resolve())
         else:
             _urdf_mesh(p.resolve())
-    models = tuple(ObjectModel(p.stem, str(p.resolve()), base_scale) for p in files)
+    names = [str(p.relative_to(folder).with_suffix("")) for p in files]
+    models = tuple(ObjectModel(n, str(p.resolve()), base_scale)
+                   for n, p in zip(names, files, strict=True))
     return ObjectSet(str(folder), models)
 
 

@@ -88,17 +88,32 @@ def test_sim_every_registered_set_loads_into_a_world() -> None:
                 world.remove_object(inst.body)
 
 
-def test_sim_a_user_folder_is_an_object_set(tmp_path) -> None:
+def test_sim_a_user_folder_of_meshes_is_an_object_set(tmp_path) -> None:
     (tmp_path / "cube.obj").write_text(CUBE_OBJ)
-    (tmp_path / "cube_urdf.urdf").write_text(URDF)
+    (tmp_path / "cube_b.obj").write_text(CUBE_OBJ)
     objects = get_object_set(str(tmp_path))
-    assert sorted(m.name for m in objects.models) == ["cube", "cube_urdf"]
-    urdf = next(m for m in objects.models if m.is_urdf)
-    assert urdf.mesh_file() == (tmp_path / "cube.obj").resolve()
-    np.testing.assert_allclose(urdf.mesh_scale(2.0), [3.0, 3.0, 3.0])
+    assert [m.name for m in objects.models] == ["cube", "cube_b"]
     with World() as world:
         spec = generate_scene(world, "packed", 2, 0, str(tmp_path))
         assert spec.object_set == str(tmp_path)
+        assert len(spec.objects) >= 1
+
+
+def test_sim_a_user_folder_of_urdfs_takes_the_urdfs(tmp_path) -> None:
+    """URDFs (also one folder down, like pybullet_data's random_urdfs) win over the
+    meshes they use."""
+    (tmp_path / "cube.obj").write_text(CUBE_OBJ)
+    (tmp_path / "cube.urdf").write_text(URDF)
+    (tmp_path / "nested").mkdir()
+    (tmp_path / "nested" / "cube.obj").write_text(CUBE_OBJ)
+    (tmp_path / "nested" / "other.urdf").write_text(URDF)
+    objects = get_object_set(str(tmp_path))
+    assert [m.name for m in objects.models] == ["cube", "nested/other"]
+    urdf = objects.models[0]
+    assert urdf.is_urdf and urdf.mesh_file() == (tmp_path / "cube.obj").resolve()
+    np.testing.assert_allclose(urdf.mesh_scale(2.0), [3.0, 3.0, 3.0])
+    with World() as world:
+        spec = generate_scene(world, "pile", 3, 0, str(tmp_path))
         assert len(spec.objects) >= 1
 
 
