@@ -89,8 +89,9 @@ class Service:
         """Rescan one model off the event loop; rejected versions raise CHECKPOINT_REJECTED."""
         changes = await asyncio.to_thread(self.repository.reload, name)
         self._record_changes(changes)
-        return self.repository.describe_model(name) if self.repository.loaded().get(name) \
-            else {"name": name, "versions": []}, changes
+        if not self.repository.loaded().get(name):
+            return {"name": name, "versions": []}, changes
+        return self.repository.describe_model(name), changes
 
     def reload_all(self) -> list[Change]:
         """SIGHUP: rescan every model (runs in a thread)."""

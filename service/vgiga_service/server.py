@@ -72,8 +72,15 @@ async def serve(settings: Settings) -> int:
     grpc_server = None
     grpc_port = 0
     if settings.grpc_port >= 0:
-        grpc_server, grpc_port, health = await build_grpc_server(service, settings.host,
-                                                                 settings.grpc_port)
+        try:
+            grpc_server, grpc_port, health = await build_grpc_server(service, settings.host,
+                                                                     settings.grpc_port)
+        except (OSError, RuntimeError) as exc:
+            log.error("the gRPC server did not start on %s:%d: %s", settings.host,
+                      settings.grpc_port, exc)
+            http.should_exit = True
+            await http_task
+            return 1
         await set_health(health, service.ready)
 
     loop = asyncio.get_running_loop()

@@ -8,6 +8,7 @@ import base64
 import gzip
 import io
 import json
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import grpc
@@ -283,3 +284,23 @@ def test_second_replica_same_answer_and_nothing_written(
         other.stop()
     assert list(work.iterdir()) == []
     assert sorted((p.relative_to(repo), p.stat().st_mtime_ns) for p in repo.rglob("*")) == before
+
+
+def test_batched_requests_get_the_same_answer_as_alone(server: Server, tsdf: np.ndarray,
+                                                       reference: list[tuple]) -> None:
+    def batch_stats() -> tuple[float, float]:
+        text = httpx.get(f"{server.url}/metrics", timeout=30).text
+        get = {ln.split(" ")[0]: float(ln.split(" ")[1]) for ln in text.splitlines()
+               if ln.startswith(("vgiga_batch_size_sum", "vgiga_batch_size_count"))}
+        return get["vgiga_batch_size_sum"], get["vgiga_batch_size_count"]
+
+    s0, c0 = batch_stats()
+    slow = dict(FAST, num_samples=32)
+    with Client(server.url) as c:
+        alone = c.detect(tsdf, **slow).grasps
+    with ThreadPoolExecutor(6) as pool:
+        answers = list(pool.map(lambda _: Client(server.grpc).detect(tsdf, **slow).grasps,
+                                range(6)))
+    s1, c1 = batch_stats()
+    assert s1 - s0 > c1 - c0, "no two requests shared an encoder pass"
+    assert all(a == alone for a in answers)
