@@ -15,7 +15,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import psutil
 import pytest
 
 from vgiga.cli import main
@@ -128,6 +127,20 @@ def wait_for_scene(root: Path, proc: subprocess.Popen, timeout: float = 120) -> 
         time.sleep(0.2)
 
 
+def worker_pids(parent: int) -> list[int]:
+    """Spawned worker processes of `parent` (not multiprocessing's resource tracker)."""
+    pids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            ppid = int(stat.read_text().rsplit(")", 1)[1].split()[1])
+            cmdline = (stat.parent / "cmdline").read_bytes()
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == parent and b"spawn_main" in cmdline:
+            pids.append(int(stat.parent.name))
+    return sorted(pids)
+
+
 @pytest.fixture(scope="module")
 def resumed(one_worker, tmp_path_factory) -> Path:
     """Three scenes: interrupted (Ctrl-C) after the first one, then resumed."""
@@ -159,10 +172,9 @@ def test_a_killed_worker_is_reported_and_its_scene_retried(resumed, tmp_path):
     root = tmp_path / "crash"
     proc = run_cli(["--grasps", str(3 * G), "--workers", "2", "--out", str(root)])
     wait_for_scene(root, proc)
-    workers = [c for c in psutil.Process(proc.pid).children()
-               if "spawn_main" in " ".join(c.cmdline())]
+    workers = worker_pids(proc.pid)
     assert len(workers) == 2
-    os.kill(workers[0].pid, signal.SIGKILL)
+    os.kill(workers[0], signal.SIGKILL)
     _, err = proc.communicate(timeout=240)
     assert proc.returncode == 0, err
     assert "died" in err and "retrying" in err
