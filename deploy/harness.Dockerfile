@@ -12,9 +12,12 @@ RUN python -m venv /opt/venv
 ENV PATH=/opt/venv/bin:$PATH
 WORKDIR /src
 COPY pyproject.toml README.md ./
+# The whole project (one distribution: every package, whatever the extra), so that
+# the `vgiga` command finds all its subcommands; the extra picks the dependencies.
 COPY vgiga/ vgiga/
 COPY proto/ proto/
 COPY client/ client/
+COPY service/ service/
 COPY sim_harness/ sim_harness/
 RUN pip install ".[sim]"
 

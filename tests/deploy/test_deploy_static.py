@@ -259,9 +259,12 @@ def test_dockerfile_copies_exist_in_the_build_context(name: str, tmp_path: Path)
     assert done.returncode == 0, done.stderr
     (whl,) = (tmp_path / "dist").glob("vgiga-*.whl")
     tops = {n.split("/")[0] for n in zipfile.ZipFile(whl).namelist()}
-    wanted = {"vgiga", "vgiga_client", "vgiga_proto"}
-    wanted |= {"vgiga_service"} if name.startswith("service") else {"vgiga_sim"}
-    assert wanted <= tops
+    # One distribution: the image must hold every package (the `vgiga` command imports
+    # each component's light `commands` module), whatever extra it installs.
+    pyproject = tomllib.loads((REPO / "pyproject.toml").read_text())
+    include = pyproject["tool"]["setuptools"]["packages"]["find"]["include"]
+    wanted = {p.rstrip("*").split(".")[0] for p in include}
+    assert wanted <= tops, f"{name}: the image's install lacks {sorted(wanted - tops)}"
     names = zipfile.ZipFile(whl).namelist()
     assert "vgiga_proto/vgiga_pb2.py" in names  # generated stubs ship in the image
 
