@@ -5,12 +5,14 @@ objects drawn from a seed derived from (seed, round), so that every model sees t
 scenes; then, while objects remain and fewer than 2 attempts in a row have failed:
 render the single side view (facts §2.5) with the depth-noise model (its RNG seeded from
 (seed, round)), fuse the 40^3 TSDF (the request) and the 120^3 cropped cloud (the
-"empty" check), ask the server for grasps, execute the top-ranked one with remove=True
-and allow_contact=True. GSR = successes / attempts and DR = successes / objects present
-at the start of each round, pooled over the rounds of one seed; mean ± population std
-over seeds (facts §7.2).
+"empty" check), ask the server for grasps (quality >= 0.9 by default, GIGA's qual_th),
+execute the top-ranked one with remove=True and allow_contact=True; a round also ends
+when the cloud is empty or no grasp comes back. GSR = successes / attempts and
+DR = successes / objects present at the start of each round, pooled over the rounds of
+one seed; mean ± population std over seeds (facts §7.2).
 
-Output folder (`--out`), all files written to a temporary name then renamed:
+Output folder (`--out`); every file that is (re)written goes through a temporary name and
+a rename, the two logs are appended one whole finished round at a time:
   config.json                the run's config (a rerun must match its protocol keys)
   rounds/<model>/<seed>-<round>.json   one file per finished round: the source of truth;
                              a rerun skips rounds whose file exists
@@ -34,7 +36,7 @@ import multiprocessing
 import os
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -115,6 +117,7 @@ class EvalConfig(RunSettings):
     scene kind's test set. A run stops after `max_failed_rounds` rounds in a row could
     not reach the server."""
 
+    min_quality: float | None = 0.9  # GIGA's evaluation threshold (qual_th, facts §7.3)
     rounds: int = 100
     seeds: list[int] = field(default_factory=lambda: list(DEFAULT_SEEDS))
     workers: int = 1
@@ -320,6 +323,8 @@ class RoundRunner:
         def note(exc: BaseException, delay: float) -> None:
             retries.append({"error": f"{type(exc).__name__}: {exc}", "wait_s": delay,
                             "time": time.time()})
+            tqdm.write(f"server: {type(exc).__name__}: {exc}; retrying in {delay:g} s",
+                       file=sys.stderr)
 
         return retry_call(call, initial_s=cfg.retry_initial_s, max_s=cfg.retry_max_s,
                           budget_s=cfg.retry_budget_s, retryable=RETRYABLE, on_retry=note)
@@ -537,11 +542,13 @@ def _progress(total: int, enabled: bool) -> Any:
                 file=sys.stderr, smoothing=0.1)
 
 
-def run_evaluation(config: EvalConfig | dict[str, Any]) -> dict[str, Any]:
+def run_evaluation(config: EvalConfig | dict[str, Any], merge: Sequence[Path] = ()
+                   ) -> dict[str, Any]:
     """Run (or resume) the benchmark described by `config`; return the summary dict
     {model label: {"gsr": {"mean", "std", "val"}, "dr": {...}, ...}} also written to
-    `out/summary.json`. Raises EvaluationError when the run cannot finish; the rounds that
-    did finish stay on disk and a rerun with the same config picks up from there."""
+    `out/summary.json` (Table I also shows the runs in the `merge` folders). Raises
+    EvaluationError when the run cannot finish; the rounds that did finish stay on disk
+    and a rerun with the same config picks up from there."""
     cfg = config if isinstance(config, EvalConfig) else EvalConfig.from_dict(config)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -589,7 +596,7 @@ def run_evaluation(config: EvalConfig | dict[str, Any]) -> dict[str, Any]:
                     "command to resume")
     finally:
         bar.close()
-        summary = finish(out, cfg, models)
+        summary = finish(out, cfg, models, merge)
     if failures:
         summary_failed = {f"{f['model']} seed {f['seed']} round {f['round']}": f["error"]
                           for f in failures}
@@ -629,8 +636,10 @@ def summarize(out: Path, cfg: EvalConfig, models: list[ModelRef]) -> dict[str, A
     return summary
 
 
-def finish(out: Path, cfg: EvalConfig, models: list[ModelRef]) -> dict[str, Any]:
-    """Rewrite the logs in (model, seed, round) order, the summary, table and report."""
+def finish(out: Path, cfg: EvalConfig, models: list[ModelRef], merge: Sequence[Path] = ()
+           ) -> dict[str, Any]:
+    """Rewrite the logs in (model, seed, round) order, the summary, table and report (whose
+    Table I also shows the runs in the `merge` folders)."""
     object_set = cfg.object_set or get_scene_kind(cfg.scene).default_test_set
     grasp_lines: list[str] = []
     rows: list[dict[str, Any]] = []
@@ -644,14 +653,15 @@ def finish(out: Path, cfg: EvalConfig, models: list[ModelRef]) -> dict[str, Any]
     atomic_write(out / "summary.json", json.dumps(
         {"models": summary, "config": cfg.to_dict(), "object_set": object_set}, indent=2))
     if summary:
-        report.write_table(out, cfg.scene, summary)
-    report.write_report(out)
+        report.write_table(out, merge)
+    report.write_report(out, merge)
     return summary
 
 
-def rebuild_report(cfg: EvalConfig) -> dict[str, Any]:
+def rebuild_report(cfg: EvalConfig, merge: Sequence[Path] = ()) -> dict[str, Any]:
     """Summary, logs, table and report from the round files under `cfg.out`, without a
-    server: the models are the folders under rounds/ (in `cfg.models` order if given)."""
+    server: the models are the folders under rounds/ (in `cfg.models` order if given).
+    Table I also shows the runs in the `merge` folders (e.g. the other scene kind)."""
     out = Path(cfg.out)
     saved = out / "config.json"
     if saved.exists():
@@ -665,7 +675,7 @@ def rebuild_report(cfg: EvalConfig) -> dict[str, Any]:
                   if p.is_dir()]
     if not models:
         raise EvaluationError(f"no finished rounds under {out / 'rounds'}")
-    return finish(out, cfg, models)
+    return finish(out, cfg, models, merge)
 
 
 def format_summary(summary: dict[str, Any]) -> str:

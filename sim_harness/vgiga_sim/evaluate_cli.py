@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 
 def _add_server_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--server", required=True,
-                   help="server address: http://HOST:PORT for REST, HOST:PORT with --grpc")
+    p.add_argument("--server", default=None,
+                   help="server address: http://HOST:PORT for REST, HOST:PORT with --grpc "
+                        "(required unless --report-only)")
     p.add_argument("--grpc", action="store_true", help="talk gRPC instead of REST")
     p.add_argument("--scene", default="pile", choices=["pile", "packed"], help="scene kind")
     p.add_argument("--objects", default=None, metavar="SET",
@@ -25,8 +27,6 @@ def _add_server_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--num-objects", type=int, default=5, help="objects per scene")
     p.add_argument("--num-samples", type=int, default=None,
                    help="latent samples per grasp centre; unset = the server's default")
-    p.add_argument("--min-quality", type=float, default=None,
-                   help="drop grasps below this predicted quality; unset = the server's default")
     p.add_argument("--temperature", type=float, default=None,
                    help="latent sampling temperature; unset = the server's default")
     p.add_argument("--retry-budget", type=float, default=60.0, metavar="S",
@@ -36,6 +36,9 @@ def _add_server_arguments(p: argparse.ArgumentParser) -> None:
 
 def add_evaluate_arguments(p: argparse.ArgumentParser) -> None:
     _add_server_arguments(p)
+    p.add_argument("--min-quality", type=float, default=0.9,
+                   help="drop grasps below this predicted quality (GIGA's evaluation "
+                        "threshold qual_th = 0.9); a round ends when none is left")
     p.add_argument("--rounds", type=int, default=100, help="rounds per seed")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="run seeds")
     p.add_argument("--workers", type=int, default=1,
@@ -45,11 +48,15 @@ def add_evaluate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--figure-steps", type=int, default=3,
                    help="steps of the first round to draw with their grasps (0 = none)")
     p.add_argument("--report-only", action="store_true",
-                   help="rebuild summary, table and report from DIR without running rounds")
+                   help="rebuild summary, table and report from DIR without a server")
+    p.add_argument("--merge", nargs="+", default=[], metavar="OTHER_DIR",
+                   help="also put these runs (e.g. the other scene kind) in Table I")
 
 
 def add_diversity_arguments(p: argparse.ArgumentParser) -> None:
     _add_server_arguments(p)
+    p.add_argument("--min-quality", type=float, default=None,
+                   help="drop grasps below this predicted quality; unset = the server's default")
     p.add_argument("--scenes", type=int, default=5, help="test scenes")
     p.add_argument("--scene-seed", type=int, default=1000, help="seed of the test scenes")
     p.add_argument("--gt-points", type=int, default=120,
@@ -61,7 +68,7 @@ def add_diversity_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _common(args: argparse.Namespace) -> dict:
-    d = {"server": args.server, "out": args.out, "transport": "grpc" if args.grpc else "rest",
+    d = {"server": args.server or "", "out": args.out, "transport": "grpc" if args.grpc else "rest",
          "scene": args.scene, "object_set": args.objects, "models": args.model,
          "noise": args.noise, "num_objects": args.num_objects, "num_samples": args.num_samples,
          "min_quality": args.min_quality, "temperature": args.temperature,
@@ -73,6 +80,10 @@ def _common(args: argparse.Namespace) -> dict:
 def evaluate_command(args: argparse.Namespace) -> int:
     from vgiga_sim import evaluate
 
+    if args.server is None and not args.report_only:
+        print("error: --server is required (or --report-only to rebuild the report)",
+              file=sys.stderr)
+        return 2
     try:
         cfg = evaluate.EvalConfig.from_dict({
             **_common(args), "rounds": args.rounds, "seeds": args.seeds,
@@ -81,9 +92,10 @@ def evaluate_command(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     try:
-        summary = (evaluate.rebuild_report(cfg) if args.report_only
-                   else evaluate.run_evaluation(cfg))
-    except evaluate.EvaluationError as exc:
+        merge = [Path(d) for d in args.merge]
+        summary = (evaluate.rebuild_report(cfg, merge) if args.report_only
+                   else evaluate.run_evaluation(cfg, merge))
+    except (evaluate.EvaluationError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     print(evaluate.format_summary(summary))
@@ -93,6 +105,10 @@ def evaluate_command(args: argparse.Namespace) -> int:
 
 def diversity_command(args: argparse.Namespace) -> int:
     from vgiga_sim import diversity, evaluate
+
+    if args.server is None:
+        print("error: --server is required", file=sys.stderr)
+        return 2
 
     try:
         cfg = diversity.DiversityConfig.from_dict({

@@ -240,6 +240,9 @@ def plot_tradeoff(sweep: Mapping[str, Sequence[Mapping[str, float]]], path: Path
             for xi, yi, ti in zip(x, prec, t, strict=True):
                 ax.annotate(f"T={ti:g}", (xi, yi), fontsize=7, xytext=(3, 3),
                             textcoords="offset points")
+    top = max([p["coverage"] for points in sweep.values() for p in points], default=0.0)
+    axes[1].set_xlim(0, max(0.05, 1.1 * top))
+    axes[0].set_xlim(left=0)
     axes[0].set_xlabel("distinct grasps after NMS (3 cm, 30°)")
     axes[1].set_xlabel("coverage of ground-truth successful grasps")
     for ax in axes:
@@ -265,9 +268,23 @@ def _diversity_table(div: Mapping[str, object]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_report(out: Path) -> Path:
+def load_results(folders: Sequence[Path]) -> dict[str, dict[str, Mapping[str, object]]]:
+    """{scene kind: {model: summary}} from the summary.json of evaluation folders, e.g. a
+    pile run and a packed run, for one Table I; a later folder wins on a clash."""
+    results: dict[str, dict[str, Mapping[str, object]]] = {}
+    for folder in folders:
+        path = Path(folder) / "summary.json"
+        if not path.exists():
+            raise FileNotFoundError(f"{path} does not exist: not an evaluation folder")
+        doc = json.loads(path.read_text())
+        results.setdefault(doc["config"]["scene"], {}).update(doc["models"])
+    return results
+
+
+def write_report(out: Path, merge: Sequence[Path] = ()) -> Path:
     """(Re)build `out/report.md` and its PNGs from what is under `out`: summary.json
-    (evaluation), diversity.json (diversity run) and figures/ (snapshots)."""
+    (evaluation), diversity.json (diversity run) and figures/ (snapshots). Table I also
+    holds the runs of the `merge` folders (e.g. the other scene kind)."""
     out = Path(out)
     parts = ["# Clutter-removal benchmark\n"]
     summary_path = out / "summary.json"
@@ -284,7 +301,7 @@ def write_report(out: Path) -> Path:
         if incomplete:
             parts.append(f"**Incomplete run**: missing rounds {incomplete}; rerun the same "
                          "command to finish it.\n")
-        parts.append("## Table I\n\n" + table_one({cfg["scene"]: summary}))
+        parts.append("## Table I\n\n" + table_one(load_results([*merge, out])))
         parts.append("## Per seed\n\n" + per_seed_table(summary))
         parts.append(f"![per seed]({plot_per_seed(summary, out / 'per_seed.png').name})\n")
         lines = ["| Model | Versions answering | Mean detect latency (ms) | Round ends |",
@@ -324,8 +341,8 @@ def write_report(out: Path) -> Path:
     return path
 
 
-def write_table(out: Path, scene: str, summary: Mapping[str, Mapping[str, object]]) -> Path:
-    """Write `out/table.md` (Table I layout) for one evaluation run."""
+def write_table(out: Path, merge: Sequence[Path] = ()) -> Path:
+    """Write `out/table.md` (Table I layout) for the run in `out` and those in `merge`."""
     path = Path(out) / "table.md"
-    _atomic_write_text(path, table_one({scene: summary}))
+    _atomic_write_text(path, table_one(load_results([*merge, out])))
     return path

@@ -69,3 +69,14 @@ def test_write_report_from_a_summary_and_a_snapshot(tmp_path):
         assert (tmp_path / png).stat().st_size > 1000
         assert f"]({png})" in text
 
+
+
+def test_merged_table_holds_both_scene_kinds(tmp_path):
+    for scene, gsr in (("pile", 60.0), ("packed", 80.0)):
+        (tmp_path / scene).mkdir()
+        (tmp_path / scene / "summary.json").write_text(json.dumps(
+            {"models": {"vgiga": _summary([gsr], [gsr - 10])}, "config": {"scene": scene}}))
+    report.write_table(tmp_path / "pile", merge=[tmp_path / "packed"])
+    lines = (tmp_path / "pile" / "table.md").read_text().splitlines()
+    assert lines[0].startswith("| Method | Pile GSR (%) | Pile DR (%) | Packed GSR (%)")
+    assert lines[2] == "| vgiga | 60.00 ± 0.00 | 50.00 ± 0.00 | 80.00 ± 0.00 | 70.00 ± 0.00 |"
