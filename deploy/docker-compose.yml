@@ -9,7 +9,8 @@
 #   VGIGA_MODELS_DIR=../models  model repository on the host (models/<name>/<version>/)
 #   VGIGA_CONTROL_TOKEN=        token for POST /models/<name>/reload (empty: reload off)
 #   VGIGA_EVAL_SCENE=pile  VGIGA_EVAL_ROUNDS=20  VGIGA_EVAL_SEED=0  (over gRPC, via the proxy)
-#   VGIGA_UID=1000  VGIGA_GID=1000  the user the evaluation writes the report as
+#   VGIGA_UID=1000  VGIGA_GID=1000  the user the containers run as: reads models/, writes
+#                                   the report (set them to $(id -u) and $(id -g))
 #   VGIGA_HTTP_PUBLISH=8000  VGIGA_GRPC_PUBLISH=50051  host ports of the proxy
 #   TORCH_INDEX_URL, TORCH_VERSION  build arguments of the service image (CUDA torch)
 # See docs/deployment.md.
@@ -36,6 +37,8 @@ services:
         source: ${VGIGA_MODELS_DIR:-../models}
         target: /models
         read_only: true
+    # As you (like `evaluate`): reads model files that only you may read (a private umask).
+    user: "${VGIGA_UID:-1000}:${VGIGA_GID:-1000}"
     # No published ports: replicas (--scale) are reached through the proxy only.
     expose: ["8000", "50051"]
     healthcheck:

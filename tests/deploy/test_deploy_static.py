@@ -132,6 +132,7 @@ def test_compose_token_and_eval_knobs_interpolate() -> None:
     assert cmd[cmd.index("--seeds") + 1] == "4"
     assert cmd[cmd.index("--out") + 1] == "/reports/packed"
     assert ev["user"].startswith("1234:")
+    assert cfg["services"]["server"]["user"] == ev["user"]  # reads your models, as you
     published = {p["target"]: (p.get("host_ip"), p["published"])
                  for p in cfg["services"]["proxy"]["ports"]}
     assert published[PORTS["http"]] == ("127.0.0.1", "18000")
