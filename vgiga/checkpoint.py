@@ -36,7 +36,14 @@ import vgiga
 from vgiga.config import ConfigError, InferenceConfig, ModelConfig, from_dict, to_dict
 from vgiga.grasps import DetectParams, DetectResult, TsdfVolume
 from vgiga.inference import Detector
-from vgiga.models import GraspModel, UnknownModelError, build_model, default_config, model_class
+from vgiga.models import (
+    ENCODER_NOTES,
+    GraspModel,
+    UnknownModelError,
+    build_model,
+    default_config,
+    model_class,
+)
 
 FORMAT = "vgiga-model"
 FORMAT_VERSION = 1
@@ -69,19 +76,19 @@ class CheckpointConfig:
     @classmethod
     def from_json(cls, data: Any) -> CheckpointConfig:
         if not isinstance(data, dict):
-            raise ConfigError("config.json: expected a JSON object")
+            raise ConfigError("expected a JSON object")
         known = {"format", "format_version", "model", "model_config", "inference"}
         unknown = sorted(set(data) - known)
         if unknown:
-            raise ConfigError(f"config.json: unknown key(s) {unknown}; known: {sorted(known)}")
+            raise ConfigError(f"unknown key(s) {unknown}; known: {sorted(known)}")
         if data.get("format") != FORMAT or data.get("format_version") != FORMAT_VERSION:
-            raise ConfigError(f"config.json: format must be {FORMAT!r} version {FORMAT_VERSION},"
+            raise ConfigError(f"format must be {FORMAT!r} version {FORMAT_VERSION},"
                               f" got {data.get('format')!r} {data.get('format_version')!r}")
         name = data.get("model")
         model_class(str(name))  # unknown model name -> UnknownModelError with the known list
         mcfg = from_dict(ModelConfig, data.get("model_config", {}))
         if mcfg.name != name:
-            raise ConfigError(f"config.json: model {name!r} but model_config.name {mcfg.name!r}")
+            raise ConfigError(f"model {name!r} but model_config.name {mcfg.name!r}")
         return cls(mcfg, from_dict(InferenceConfig, data.get("inference", {})))
 
 
@@ -137,8 +144,9 @@ def export_model(model: GraspModel, config: CheckpointConfig, out_dir: Path,
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
     try:
-        save_file(_state_tensors(model), str(tmp / WEIGHTS),
-                  metadata={"format": FORMAT, "model": config.model.name})
+        # no metadata: safetensors writes its keys in hash order, and the same weights
+        # must give the same file (and digest)
+        save_file(_state_tensors(model), str(tmp / WEIGHTS))
         digest = sha256_file(tmp / WEIGHTS)
         (tmp / CONFIG).write_text(json.dumps(config.to_json(), indent=2) + "\n")
         cls = type(model)
@@ -148,7 +156,7 @@ def export_model(model: GraspModel, config: CheckpointConfig, out_dir: Path,
             "predicts_width": config.model.predict_width, "stochastic": cls.stochastic,
             "code_version": vgiga.__version__,
             "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "departures_from_paper": list(cls.departures),
+            "departures_from_paper": [*ENCODER_NOTES, *cls.departures],
             "val_acc_definition": cls.val_acc_definition,
         }
         full.update(card or {})

@@ -37,7 +37,7 @@ from scipy import ndimage
 from vgiga.config import InferenceConfig
 from vgiga.grasps import DetectParams, DetectResult, Grasp, Mesh, TsdfVolume
 from vgiga.models import GraspModel
-from vgiga.networks import PLANES
+from vgiga.networks import PLANES, sample_planes
 from vgiga.rotations import symmetric_angle_np
 from vgiga_proto import grid
 
@@ -130,11 +130,16 @@ def postprocess(
 
 
 class Detector:
-    """Inference for one loaded model. Thread-safe: no mutable state, local generators."""
+    """Inference for one loaded model. Thread-safe: no mutable state, local generators.
 
-    def __init__(self, model: GraspModel, cfg: InferenceConfig) -> None:
+    `factored=False` is the straightforward computation (bilinear feature sampling at
+    every centre, the full decoder for every sample), kept as the reference that tests
+    and `benchmarks/bench_detect.py` compare the fast path against."""
+
+    def __init__(self, model: GraspModel, cfg: InferenceConfig, factored: bool = True) -> None:
         self.model = model.eval()
         self.cfg = cfg
+        self.factored = factored
 
     def detect(self, vol: TsdfVolume, params: DetectParams) -> DetectResult:
         return self.detect_batch([(vol, params)])[0]
@@ -190,24 +195,25 @@ class Detector:
         timing["total_ms"] = sum(timing.values())
         return DetectResult(grasps=grasps, timing_ms=timing, mesh=mesh)
 
-    def raw_samples(self, vol: TsdfVolume, params: DetectParams, factored: bool = True):
+    def raw_samples(self, vol: TsdfVolume, params: DetectParams):
         """Every sample at every band centre before post-processing, with the centres'
         voxel index: (GraspSamples, index (N, 3))."""
         with torch.inference_mode():
             planes = self.model.encode(torch.from_numpy(np.asarray(vol.values, np.float32))[None])
             index = np.argwhere(centre_mask(np.asarray(vol.values, np.float32), self.cfg))
-            return self.sample(planes, 0, index, params, factored), index
+            return self.sample(planes, 0, index, params), index
 
-    def sample(self, planes: torch.Tensor, b: int, index: np.ndarray, params: DetectParams,
-               factored: bool = True):
+    def sample(self, planes: torch.Tensor, b: int, index: np.ndarray, params: DetectParams):
         """Raw grasp samples (N centres x S) at voxel `index` (N, 3) of batch item b."""
         gen = torch.Generator().manual_seed(int(params.seed))
-        idx = torch.from_numpy(index.astype(np.int64))
-        feats = gather_features(planes, b, idx)
         points = torch.from_numpy(centre_points(index))
+        if self.factored:
+            feats = gather_features(planes, b, torch.from_numpy(index.astype(np.int64)))
+        else:
+            feats = sample_planes(planes[:, b : b + 1], points[None])[0]
         n = params.num_samples if self.model.stochastic else 1
         return self.model.sample_grasps(points, feats, n, float(params.temperature), gen,
-                                        factored=factored)
+                                        factored=self.factored)
 
     def mesh(self, planes: torch.Tensor, vol: TsdfVolume) -> Mesh | None:
         """Marching cubes (level: occupancy 0.5) of the occupancy head at the voxel

@@ -28,6 +28,7 @@ from vgiga.rotations import rotation_loss, symmetric_rotation_features
 from vgiga_proto import grid
 
 LOGVAR_RANGE = (-10.0, 6.0)  # keeps exp(logvar) finite early in training
+CENTRE_CHUNK = 512  # centres per block of the factored sampling (cache-sized activations)
 
 
 class UnknownModelError(KeyError):
@@ -53,6 +54,19 @@ class GraspSamples:
 
 
 MODELS: dict[str, type[GraspModel]] = {}
+
+# Model-card text shared by every model (the encoder and the frame convention).
+ENCODER_NOTES = (
+    "Encoder: conv_in 3x3x3 (1 -> 32, ReLU), a mean over the collapsed axis per plane "
+    "(xz, xy, yz; equal to GIGA's scatter-mean for a 40^3 grid) and the 2D U-Net of facts "
+    "§4.4. One U-Net serves all three planes by default (shared_unet = true), as in GIGA's "
+    "code, which produced its published numbers; the paper/project page describe three. "
+    "Shared weights also let the three planes run as one batched convolution, which is "
+    "what the CPU latency target needs; shared_unet = false builds three.",
+    "One voxel convention everywhere (voxel centre (i + 0.5) v; grid_sample with "
+    "align_corners = False), for the encoder, training queries and inference queries; "
+    "GIGA mixes three that differ by up to a voxel (facts §4.10).",
+)
 
 
 def register(cls: type[GraspModel]) -> type[GraspModel]:
@@ -185,9 +199,6 @@ class Giga(GraspModel):
     stochastic = False
     config_defaults: ClassVar[dict[str, object]] = {"predict_width": True}
     departures = (
-        "One voxel convention (voxel centre (i+0.5)v, grid_sample align_corners=False) for "
-        "the encoder, training queries and inference queries; GIGA mixes three (facts §4.10).",
-        "Feature planes are means over the collapsed axis (equal to GIGA's scatter-mean).",
         "Width is predicted (GIGA's width head), in units of the 40-voxel grid edge.",
     )
     val_acc_definition = "accuracy of round(q) at the labelled centre vs the label (GIGA)."
@@ -264,15 +275,24 @@ class _LatentGrasp(GraspModel):
         raise NotImplementedError
 
     def sample_grasps(self, points, feats, num_samples, temperature, gen, factored=True):
-        mu, logvar = self._sampling_stats(points, feats)
-        eps = _noise((points.shape[0], num_samples, self.cfg.latent_dim), gen, feats)
-        z = mu.unsqueeze(1) + (temperature * torch.exp(0.5 * logvar)).unsqueeze(1) * eps
-        if factored:
-            proj = self.grasp_decoder.project(points, feats)
-            out = self.grasp_decoder.run_projected(proj, z)
-            q, r, w = self._split_out(out)
-        else:
+        n = points.shape[0]
+        eps = _noise((n, num_samples, self.cfg.latent_dim), gen, feats)
+        if not factored:
+            mu, logvar = self._sampling_stats(points, feats)
+            z = mu.unsqueeze(1) + (temperature * torch.exp(0.5 * logvar)).unsqueeze(1) * eps
             q, r, w = self._decode(points, feats, z)
+            return GraspSamples(torch.sigmoid(q), r, w)
+        out = torch.empty(n, num_samples, self.out_dim, dtype=feats.dtype, device=feats.device)
+        # Centre chunks keep each block's activations in the L2 cache; the noise is drawn
+        # once above, so the result does not depend on the chunk size.
+        for a in range(0, n, CENTRE_CHUNK):
+            p, c = points[a : a + CENTRE_CHUNK], feats[a : a + CENTRE_CHUNK]
+            mu, logvar = self._sampling_stats(p, c)
+            z = torch.addcmul(mu.unsqueeze(1), (temperature * torch.exp(0.5 * logvar)
+                                                ).unsqueeze(1), eps[a : a + CENTRE_CHUNK])
+            out[a : a + CENTRE_CHUNK] = self.grasp_decoder.run_projected(
+                self.grasp_decoder.project(p, c), z)
+        q, r, w = self._split_out(out)
         return GraspSamples(torch.sigmoid(q), r, w)
 
 

@@ -1,0 +1,132 @@
+"""Detect latency of the model core on this machine's CPU.
+
+    python benchmarks/bench_detect.py [--model models/vgiga/1] [--tsdf scene.npz]
+                                      [--repeats 30] [--threads N]
+
+Prints, for one TSDF and n = 1, 10, 32 latent samples per centre: p50 / p90 of the
+whole `detect` (encoder, band mask, sampling, post-processing), the per-stage medians,
+the same for the straightforward computation (bilinear sampling at every centre and the
+full decoder for every sample) with a check that both give the same grasps, peak RSS,
+the FLOPs of one detect (torch's FLOP counter: convolutions and matmuls) and the fraction
+of the CPU's peak they reach (peak = cores x clock x 64 fp32 FLOPs per cycle for AVX-512
+with two FMA units, 32 with AVX2; a measured large-sgemm rate is printed beside it).
+
+Without --model a seeded, randomly initialised vgiga checkpoint is used (the cost of a
+network does not depend on its weights; the number of grasps that survive NMS does, so
+pass a trained model for the post-processing figure). Without --tsdf the built-in
+two-box scene (`vgiga.synthetic.demo_tsdf`) is used. The target (issue 4): n = 10 p50
+<= 60 ms on the 2-core development machine. Timings on a shared machine are noisy: the
+run interleaves the fast and the straightforward path so background load hits both.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from vgiga.checkpoint import load_model_version, save_random_checkpoint
+from vgiga.grasps import DetectParams, TsdfVolume
+from vgiga.inference import Detector
+from vgiga.synthetic import demo_tsdf
+
+
+def cpu_peak_gflops(threads: int) -> tuple[float, str]:
+    flags, mhz = "", 0.0
+    with open("/proc/cpuinfo") as f:
+        for line in f:
+            if line.startswith("flags") and not flags:
+                flags = line
+            if line.startswith("cpu MHz") and not mhz:
+                mhz = float(line.split(":")[1])
+    per_cycle = 64 if "avx512f" in flags else 32 if "avx2" in flags else 8
+    return threads * mhz / 1e3 * per_cycle, (
+        f"{threads} cores x {mhz / 1e3:.2f} GHz x {per_cycle} FLOP/cycle")
+
+
+def measured_sgemm_gflops() -> float:
+    a = torch.randn(2048, 2048)
+    a @ a
+    best = min(_timed(lambda: a @ a) for _ in range(5))
+    return 2 * 2048**3 / best / 1e9
+
+
+def _timed(fn) -> float:
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--model", type=Path, default=None, help="model version directory")
+    ap.add_argument("--tsdf", type=Path, default=None, help="npz with a (40,40,40) 'tsdf'")
+    ap.add_argument("--repeats", type=int, default=30)
+    ap.add_argument("--threads", type=int, default=os.cpu_count())
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    if args.model is None:
+        tmp = tempfile.mkdtemp()
+        args.model = save_random_checkpoint(Path(tmp) / "vgiga" / "1", "vgiga", seed=0)
+    m = load_model_version(args.model)
+    if args.tsdf is None:
+        values = demo_tsdf()
+    else:
+        with np.load(args.tsdf) as z:
+            values = z["tsdf"].astype(np.float32)
+    vol = TsdfVolume(values)
+    fast = m.detector
+    slow = Detector(m.model, m.detector.cfg, factored=False)
+    _, index = fast.raw_samples(vol, DetectParams(num_samples=1))
+    peak, peak_desc = cpu_peak_gflops(args.threads)
+    print(f"model {m.name}/{m.version} ({m.card.get('model')}), torch {torch.__version__}, "
+          f"{args.threads} threads, {len(index)} grasp centres in the band")
+    print(f"CPU peak {peak:.0f} GFLOP/s ({peak_desc}); measured sgemm "
+          f"{measured_sgemm_gflops():.0f} GFLOP/s")
+    print(f"{'n':>3} {'path':>16} {'p50 ms':>8} {'p90 ms':>8}  stages (median ms)"
+          f"{'':>30} GFLOP  %peak  grasps")
+    for n in (1, 10, 32):
+        params = DetectParams(num_samples=n, seed=0, min_quality=0.5)
+        for det in (fast, slow):
+            det.detect(vol, params)
+        res_fast = fast.detect(vol, params)
+        res_slow = slow.detect(vol, params)
+        same = [(g.center, g.sample) for g in res_fast.grasps] == [
+            (g.center, g.sample) for g in res_slow.grasps] and np.allclose(
+            [g.quality for g in res_fast.grasps], [g.quality for g in res_slow.grasps],
+            atol=1e-5)
+        times: dict[str, list[float]] = {"fast": [], "slow": []}
+        stages: dict[str, dict[str, list[float]]] = {"fast": {}, "slow": {}}
+        for _ in range(args.repeats):
+            for key, det in (("fast", fast), ("slow", slow)):
+                t = time.perf_counter()
+                res = det.detect(vol, params)
+                times[key].append((time.perf_counter() - t) * 1e3)
+                for s, v in res.timing_ms.items():
+                    stages[key].setdefault(s, []).append(v)
+        for key, det in (("fast", fast), ("slow", slow)):
+            with FlopCounterMode(display=False) as fc:
+                det.detect(vol, params)
+            gflop = fc.get_total_flops() / 1e9
+            p50, p90 = np.percentile(times[key], [50, 90])
+            st = " ".join(f"{s.removesuffix('_ms')}={np.median(v):.1f}"
+                          for s, v in stages[key].items() if s != "total_ms")
+            label = "factored" if key == "fast" else "straightforward"
+            print(f"{n:>3} {label:>16} {p50:8.1f} {p90:8.1f}  {st:<48} {gflop:5.2f} "
+                  f"{100 * gflop / (p50 / 1e3) / peak:5.1f}  {len(res_fast.grasps)}")
+        print(f"{'':>3} {'same grasps':>16} {same}")
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"peak RSS {rss:.0f} MiB (whole process, both paths)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,202 @@
+"""The detect pipeline: determinism, temperature, frames, post-processing."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from vgiga.checkpoint import load_model_version, save_random_checkpoint
+from vgiga.config import InferenceConfig
+from vgiga.grasps import DetectParams, TsdfVolume
+from vgiga.inference import postprocess
+from vgiga.rotations import symmetric_angle_np
+from vgiga.synthetic import Box, analytic_tsdf, demo_tsdf
+
+
+@pytest.fixture(scope="module")
+def versions(tmp_path_factory):
+    """Random checkpoints with decoders perturbed so that every layer (and z) matters."""
+    root = tmp_path_factory.mktemp("models")
+    out = {}
+    for name in ("giga", "vgiga", "vgiga-cvae"):
+        path = save_random_checkpoint(root / name / "1", name, seed=7)
+        m = load_model_version(path)
+        g = torch.Generator().manual_seed(3)
+        with torch.no_grad():
+            for key, p in m.model.named_parameters():
+                if not key.startswith("encoder."):
+                    p.add_(torch.randn(p.shape, generator=g) * 0.15)
+            # widths near 4 cm, so that the width filter keeps grasps
+            head = (m.model.width_decoder.fc_out if name == "giga"
+                    else m.model.grasp_decoder.fc_out)
+            if m.predicts_width:
+                head.weight[-1] *= 0.01
+                head.bias[-1] = 0.04 / 0.3
+        out[name] = m
+    return out
+
+
+def _key(res):
+    return [(g.center, g.sample, round(g.quality, 6)) for g in res.grasps]
+
+
+OTHER = analytic_tsdf([Box((0.15, 0.15, 0.075), (0.03, 0.02, 0.025), 0.7)])
+
+
+@pytest.mark.parametrize("name", ["vgiga", "vgiga-cvae"])
+def test_same_seed_same_grasps_other_seed_other_grasps(versions, name):
+    m = versions[name]
+    vol = TsdfVolume(demo_tsdf())
+    p = DetectParams(num_samples=8, min_quality=0.0, max_grasps=50, seed=1)
+    a, b = m.detect(vol, p), m.detect(vol, p)
+    assert a.grasps == b.grasps and len(a.grasps) == 50
+    c = m.detect(vol, dataclasses.replace(p, seed=2))
+    assert [g.orientation for g in c.grasps] != [g.orientation for g in a.grasps]
+    qs = [g.quality for g in a.grasps]
+    assert qs == sorted(qs, reverse=True)
+
+
+@pytest.mark.parametrize("name", ["giga", "vgiga", "vgiga-cvae"])
+def test_detect_batch_equals_detect(versions, name):
+    m = versions[name]
+    items = [(TsdfVolume(demo_tsdf()), DetectParams(num_samples=5, min_quality=0.0, seed=4)),
+             (TsdfVolume(OTHER, origin=(0.5, 0, 0)),
+              DetectParams(num_samples=3, min_quality=0.0, seed=9, max_grasps=7))]
+    batch = m.detect_batch(items)
+    for (vol, p), res in zip(items, batch, strict=True):
+        single = m.detect(vol, p)
+        assert _key(single) == _key(res)
+        np.testing.assert_allclose([g.orientation for g in single.grasps],
+                                   [g.orientation for g in res.grasps], atol=1e-5)
+
+
+def test_same_answer_in_another_process(versions):
+    m = versions["vgiga"]
+    p = DetectParams(num_samples=10, min_quality=0.0, seed=5)
+
+    def digest(res):
+        return hashlib.sha256(repr([(g.center, g.sample, round(g.quality, 5),
+                                     tuple(round(x, 5) for x in g.orientation))
+                                    for g in res.grasps]).encode()).hexdigest()
+
+    path = Path(m.path)
+    code = (
+        "import hashlib, sys; from pathlib import Path; import torch\n"
+        "from vgiga.checkpoint import save_random_checkpoint, load_model_version\n"
+        "from vgiga.grasps import DetectParams, TsdfVolume\n"
+        "from vgiga.synthetic import demo_tsdf\n"
+        f"m = load_model_version(Path({str(path)!r}))\n"
+        "r = m.detect(TsdfVolume(demo_tsdf()), DetectParams(num_samples=10, min_quality=0.0,"
+        " seed=5))\n"
+        "print(hashlib.sha256(repr([(g.center, g.sample, round(g.quality, 5), tuple(round(x, 5)"
+        " for x in g.orientation)) for g in r.grasps]).encode()).hexdigest())\n"
+    )
+    fresh = load_model_version(path)  # the saved (unperturbed) weights, as the child sees
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == digest(fresh.detect(TsdfVolume(demo_tsdf()), p))
+
+
+def _spread(m, temperature):
+    raw, _ = m.detector.raw_samples(
+        TsdfVolume(demo_tsdf()), DetectParams(num_samples=12, temperature=temperature, seed=0))
+    rot = raw.rotation.numpy()
+    return np.mean([symmetric_angle_np(rot[:, 0], rot[:, s]).mean() for s in range(1, 12)]), raw
+
+
+@pytest.mark.parametrize("name", ["vgiga", "vgiga-cvae"])
+def test_temperature_zero_gives_identical_samples_and_spread_grows(versions, name):
+    m = versions[name]
+    s0, raw0 = _spread(m, 0.0)
+    assert s0 < 1e-3  # identical up to float rounding (arccos magnifies 1e-7 to 1e-4 rad)
+    assert torch.allclose(raw0.quality, raw0.quality[:, :1].expand_as(raw0.quality), atol=1e-6)
+    assert torch.allclose(raw0.rotation, raw0.rotation[:, :1].expand_as(raw0.rotation),
+                          atol=1e-6)
+    s_lo, _ = _spread(m, 0.3)
+    s_hi, _ = _spread(m, 1.5)
+    assert 0 < s_lo < s_hi
+    # de-duplication: at temperature 0 one grasp per centre survives
+    res = m.detect(TsdfVolume(demo_tsdf()),
+                   DetectParams(num_samples=8, temperature=0.0, min_quality=0.0, max_grasps=500))
+    centres = [g.center for g in res.grasps]
+    assert len(centres) == len(set(centres)) > 0
+
+
+def test_origin_and_voxel_size_give_the_callers_frame(versions):
+    m = versions["giga"]
+    p = DetectParams(min_quality=0.0, max_grasps=20)
+    base = m.detect(TsdfVolume(demo_tsdf()), p)
+    moved = m.detect(TsdfVolume(demo_tsdf(), origin=(1.0, -2.0, 0.5), voxel_size=0.015), p)
+    assert _key(base) == _key(moved) and base.grasps
+    for a, b in zip(base.grasps, moved.grasps, strict=True):
+        np.testing.assert_allclose(b.position, np.array([1.0, -2.0, 0.5])
+                                   + (np.array(a.center) + 0.5) * 0.015)
+        np.testing.assert_allclose(a.position, (np.array(a.center) + 0.5) * 0.0075)
+        assert b.orientation == a.orientation
+        assert b.width == pytest.approx(2 * a.width)
+
+
+def test_mesh_on_request(versions):
+    m = versions["giga"]
+    res = m.detect(TsdfVolume(demo_tsdf(), origin=(1.0, 0, 0)),
+                   DetectParams(include_mesh=True, min_quality=0.0))
+    assert res.mesh is not None and "mesh_ms" in res.timing_ms
+    v = res.mesh.vertices
+    assert v.dtype == np.float32 and res.mesh.faces.dtype == np.int32 and len(v) > 100
+    assert (v[:, 0] >= 1.0).all() and (v[:, 0] <= 1.3).all()
+    assert res.mesh.faces.max() < len(v)
+
+
+def test_width_absent_for_models_without_width(versions):
+    res = versions["vgiga"].detect(TsdfVolume(demo_tsdf()), DetectParams(min_quality=0.0))
+    assert res.grasps and all(g.width is None for g in res.grasps)
+    res = versions["vgiga-cvae"].detect(TsdfVolume(demo_tsdf()), DetectParams(min_quality=0.0))
+    assert all(g.width is not None and g.width > 0 for g in res.grasps)
+
+
+def _quat_z(angle):
+    return np.array([0.0, 0.0, np.sin(angle / 2), np.cos(angle / 2)])
+
+
+def test_postprocess_nms_threshold_dedup_and_ranking():
+    cfg = InferenceConfig(smoothing_sigma=0.0, nms_window=4, dedup_angle_deg=10.0)
+    mask = np.zeros((40, 40, 40), bool)
+    index = np.array([[10, 10, 10], [11, 10, 10], [30, 30, 30], [20, 20, 20]])
+    mask[tuple(index.T)] = True
+    quality = np.array([[0.9, 0.9, 0.8], [0.95, 0.1, 0.1], [0.7, 0.3, 0.6], [0.4, 0.3, 0.2]])
+    rot = np.stack([np.stack([_quat_z(0.0), _quat_z(0.05), _quat_z(1.0)])] * 4)
+    rot[2, 2] = _quat_z(np.pi)  # a gripper flip of sample 0: a duplicate
+    p = DetectParams(min_quality=0.5, max_grasps=10)
+    out = postprocess(index, quality, rot, None, mask, p, cfg)
+    # centre 0 is suppressed by its better neighbour 1; centre 3 is below min_quality;
+    # at centre 2, sample 2 is a flip of sample 0
+    assert out == [(pytest.approx(0.95), 1, 0), (pytest.approx(0.7), 2, 0)]
+    assert symmetric_angle_np(rot[2, 0], rot[2, 2]) < 1e-6
+    out = postprocess(index, quality, rot, None, mask, DetectParams(min_quality=0.0,
+                                                                   max_grasps=2), cfg)
+    assert len(out) == 2
+    # the width filter drops samples whose width is out of range (grid-edge units)
+    width = np.full(quality.shape, 0.04 / 0.3)
+    width[1, 0] = 0.075 / 0.3
+    out = postprocess(index, quality, rot, width, mask, p, cfg)
+    assert (1, 0) not in [(r, s) for _, r, s in out] and out[0][1:] == (0, 0)
+
+
+def test_smoothing_is_normalised_over_the_band():
+    cfg = InferenceConfig(smoothing_sigma=1.0, dedup_angle_deg=0.0)
+    mask = np.zeros((40, 40, 40), bool)
+    mask[10:20, 10:20, 10] = True
+    index = np.argwhere(mask)
+    quality = np.full((len(index), 1), 0.8)
+    rot = np.tile(_quat_z(0.0), (len(index), 1, 1))
+    out = postprocess(index, quality, rot, None, mask,
+                      DetectParams(min_quality=0.0, max_grasps=1000), cfg)
+    # a constant field stays constant (no darkening at the band's edge)
+    assert out and all(q == pytest.approx(0.8, abs=1e-5) for q, _, _ in out)

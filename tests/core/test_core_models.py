@@ -1,0 +1,147 @@
+"""Every registered model trains; losses, KL and the factored sampling are right."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+from torch.utils.data import DataLoader
+
+from vgiga.config import ConfigError, InferenceConfig, ModelConfig, from_dict
+from vgiga.dataset import GraspDataset, read_dataset
+from vgiga.inference import centre_mask, centre_points, gather_features
+from vgiga.models import (
+    UnknownModelError,
+    build_model,
+    default_config,
+    kl_gaussians,
+    kl_standard,
+    known_models,
+)
+from vgiga.networks import sample_planes
+from vgiga.rotations import flip_z, rotation_loss, symmetric_rotation_features
+from vgiga.synthetic import demo_tsdf
+
+
+def _batch(dataset_dir, n=8, occ=256, rows=None):
+    arrays = read_dataset(dataset_dir)
+    rows = np.arange(n) if rows is None else rows
+    ds = GraspDataset(arrays, rows, occ, seed=0)
+    return next(iter(DataLoader(ds, batch_size=len(rows))))
+
+
+def test_registry_lists_the_three_models_and_rejects_unknown_names():
+    assert {"giga", "vgiga", "vgiga-cvae"} <= set(known_models())
+    with pytest.raises(UnknownModelError, match="known models: giga, vgiga, vgiga-cvae"):
+        default_config("vgn")
+
+
+def test_config_rejects_unknown_keys_and_wrong_types():
+    with pytest.raises(ConfigError, match="unknown key"):
+        from_dict(ModelConfig, {"name": "vgiga", "latent": 64})
+    with pytest.raises(ConfigError, match="expected an integer"):
+        from_dict(ModelConfig, {"latent_dim": "64"})
+    with pytest.raises(ConfigError, match="one of"):
+        from_dict(ModelConfig, {"prior": "gmm"})
+
+
+def test_paper_defaults():
+    cfg = default_config("vgiga")
+    assert (cfg.latent_dim, cfg.kl_weight, cfg.train_samples) == (64, 0.1, 10)
+    assert not cfg.predict_width and default_config("giga").predict_width
+
+
+@pytest.mark.parametrize("name", known_models())
+def test_every_registered_model_trains_two_steps(name, tiny_dataset):
+    model = build_model(default_config(name))
+    opt = torch.optim.Adam(model.parameters(), lr=2e-4)
+    batch = _batch(tiny_dataset, n=4)
+    gen = torch.Generator().manual_seed(0)
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    for _ in range(2):
+        out = model.loss(batch, gen)
+        assert torch.isfinite(out.loss)
+        opt.zero_grad()
+        out.loss.backward()
+        opt.step()
+    changed = [k for k, v in model.state_dict().items() if not torch.equal(v, before[k])]
+    assert any(k.startswith("encoder.") for k in changed)
+    assert out.quality.shape == out.target.shape
+    prob, target = model.eval_quality(batch, gen)
+    assert prob.shape == target.shape and ((prob >= 0) & (prob <= 1)).all()
+
+
+@pytest.mark.parametrize("name", known_models())
+def test_loss_falls_on_one_fixed_batch(name, tiny_dataset):
+    torch.manual_seed(1)
+    # narrower encoder than the default, to keep 50 steps cheap on two shared cores
+    model = build_model(default_config(name, c_dim=8, unet_start_filters=8))
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    batch = _batch(tiny_dataset, n=6, occ=256)
+    losses = []
+    for step in range(50):
+        out = model.loss(batch, torch.Generator().manual_seed(step))
+        opt.zero_grad()
+        out.loss.backward()
+        opt.step()
+        losses.append(float(out.loss))
+    assert np.mean(losses[-5:]) < 0.6 * np.mean(losses[:5]), losses
+
+
+def test_rotation_loss_is_sign_and_flip_invariant():
+    q = torch.nn.functional.normalize(torch.randn(5, 4), dim=-1)
+    targets = torch.stack([q, flip_z(q)], dim=1)
+    for pred in (q, -q, flip_z(q), -flip_z(q)):
+        assert torch.allclose(rotation_loss(pred, targets), torch.zeros(5), atol=1e-6)
+    other = torch.nn.functional.normalize(torch.randn(5, 4), dim=-1)
+    assert (rotation_loss(other, targets) > 1e-3).all()
+    f = symmetric_rotation_features(q)
+    for g in (-q, flip_z(q)):
+        assert torch.allclose(symmetric_rotation_features(g), f, atol=1e-6)
+
+
+def test_kl_terms_are_the_closed_form_gaussian_kl():
+    mu_q, lv_q = torch.randn(7, 64), torch.randn(7, 64)
+    mu_p, lv_p = torch.randn(7, 64), torch.randn(7, 64)
+    dq = torch.distributions.Normal(mu_q, torch.exp(0.5 * lv_q))
+    dp = torch.distributions.Normal(mu_p, torch.exp(0.5 * lv_p))
+    ref = torch.distributions.kl_divergence(dq, dp).sum(-1)
+    assert torch.allclose(kl_gaussians(mu_q, lv_q, mu_p, lv_p), ref, rtol=1e-5)
+    std = torch.distributions.Normal(torch.zeros(64), torch.ones(64))
+    assert torch.allclose(kl_standard(mu_q, lv_q),
+                          torch.distributions.kl_divergence(dq, std).sum(-1), rtol=1e-5)
+    assert torch.allclose(kl_standard(torch.zeros(3, 8), torch.zeros(3, 8)), torch.zeros(3))
+
+
+def test_voxel_centre_gather_equals_bilinear_sampling():
+    model = build_model(default_config("giga"))
+    with torch.no_grad():
+        planes = model.encode(torch.from_numpy(demo_tsdf())[None])
+        index = np.argwhere(centre_mask(demo_tsdf(), InferenceConfig()))[::7]
+        pts = torch.from_numpy(centre_points(index))
+        bilinear = sample_planes(planes, pts[None])[0]
+        gathered = gather_features(planes, 0, torch.from_numpy(index))
+    assert torch.allclose(bilinear, gathered, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("name,prior", [("vgiga", "learned"), ("vgiga-cvae", "learned"),
+                                        ("vgiga-cvae", "standard")])
+def test_factored_sampling_equals_the_straightforward_computation(name, prior):
+    cfg = dataclasses.replace(default_config(name), prior=prior)
+    model = build_model(cfg).eval()
+    # non-zero second layers, so the residual branches matter
+    for p in model.parameters():
+        p.data.normal_(0, 0.1)
+    n = 1100  # more than one chunk of centres
+    pts = torch.rand(n, 3) - 0.5
+    feats = torch.randn(n, model.feat_dim)
+    with torch.inference_mode():
+        a = model.sample_grasps(pts, feats, 10, 0.7, torch.Generator().manual_seed(5))
+        b = model.sample_grasps(pts, feats, 10, 0.7, torch.Generator().manual_seed(5),
+                                factored=False)
+    assert torch.allclose(a.quality, b.quality, rtol=1e-5, atol=1e-5)
+    assert torch.allclose(a.rotation, b.rotation, rtol=1e-5, atol=1e-5)
+    if a.width is not None:
+        assert torch.allclose(a.width, b.width, rtol=1e-5, atol=1e-5)
