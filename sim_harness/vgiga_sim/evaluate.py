@@ -650,8 +650,9 @@ def finish(out: Path, cfg: EvalConfig, models: list[ModelRef], merge: Sequence[P
     atomic_write(out / "grasps.jsonl", "".join(line + "\n" for line in grasp_lines))
     atomic_write(out / "rounds.csv", _csv_text(rows, header=True))
     summary = summarize(out, cfg, models)
-    atomic_write(out / "summary.json", json.dumps(
-        {"models": summary, "config": cfg.to_dict(), "object_set": object_set}, indent=2))
+    for s in summary.values():
+        s.update(scene=cfg.scene, object_set=object_set, noise=cfg.noise)
+    atomic_write(out / "summary.json", json.dumps(summary, indent=2))
     if summary:
         report.write_table(out, merge)
     report.write_report(out, merge)

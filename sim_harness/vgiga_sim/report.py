@@ -276,8 +276,8 @@ def load_results(folders: Sequence[Path]) -> dict[str, dict[str, Mapping[str, ob
         path = Path(folder) / "summary.json"
         if not path.exists():
             raise FileNotFoundError(f"{path} does not exist: not an evaluation folder")
-        doc = json.loads(path.read_text())
-        results.setdefault(doc["config"]["scene"], {}).update(doc["models"])
+        for label, summary in json.loads(path.read_text()).items():
+            results.setdefault(summary["scene"], {})[label] = summary
     return results
 
 
@@ -289,10 +289,11 @@ def write_report(out: Path, merge: Sequence[Path] = ()) -> Path:
     parts = ["# Clutter-removal benchmark\n"]
     summary_path = out / "summary.json"
     if summary_path.exists():
-        doc = json.loads(summary_path.read_text())
-        cfg, summary = doc["config"], doc["models"]
+        summary = json.loads(summary_path.read_text())
+        cfg = json.loads((out / "config.json").read_text())
+        object_set = next(iter(summary.values()))["object_set"] if summary else "?"
         parts.append(
-            f"Scene `{cfg['scene']}`, object set `{doc['object_set']}`, noise `{cfg['noise']}`, "
+            f"Scene `{cfg['scene']}`, object set `{object_set}`, noise `{cfg['noise']}`, "
             f"{cfg['rounds']} rounds × seeds {cfg['seeds']}, {cfg['num_objects']} objects per "
             f"round, single side view, stop after {cfg['max_consecutive_failures']} "
             f"consecutive failures. Server `{cfg['server']}` ({cfg['transport']}). "

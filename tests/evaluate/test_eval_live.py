@@ -56,11 +56,13 @@ def test_one_round_writes_valid_logs_and_summary(live_server, tmp_path):
     assert len(rows) == 1 and int(rows[0]["attempts"]) == rec["attempts"]
 
     doc = json.loads((out / "summary.json").read_text())
-    gsr, dr = doc["models"]["vgiga"]["gsr"], doc["models"]["vgiga"]["dr"]
+    assert list(doc) == ["vgiga"]
+    gsr, dr = doc["vgiga"]["gsr"], doc["vgiga"]["dr"]
     expect_gsr = 100 * rec["successes"] / rec["attempts"] if rec["attempts"] else 0.0
     assert gsr["val"] == pytest.approx([expect_gsr]) and gsr["std"] == 0.0
     assert dr["val"] == pytest.approx([100 * rec["successes"] / rec["objects"]])
-    assert doc["object_set"] == "pile/test" and doc["config"]["noise"] == "dex"
+    assert (doc["vgiga"]["scene"], doc["vgiga"]["object_set"]) == ("pile", "pile/test")
+    assert json.loads((out / "config.json").read_text())["noise"] == "dex"
     assert (out / "table.md").read_text().startswith("| Method | Pile GSR (%) | Pile DR (%) |")
     report = (out / "report.md").read_text()
     assert "## Table I" in report and "![grasps](grasps.png)" in report

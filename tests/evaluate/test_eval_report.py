@@ -50,8 +50,9 @@ def test_write_report_from_a_summary_and_a_snapshot(tmp_path):
                         "end_reasons": {"consecutive_failures": 2}}}
     cfg = {"scene": "pile", "noise": "dex", "rounds": 1, "seeds": [0, 1], "num_objects": 5,
            "max_consecutive_failures": 2, "server": "http://x", "transport": "rest"}
-    (tmp_path / "summary.json").write_text(json.dumps(
-        {"models": summary, "config": cfg, "object_set": "pile/test"}))
+    summary["giga"].update(scene="pile", object_set="pile/test")
+    (tmp_path / "summary.json").write_text(json.dumps(summary))
+    (tmp_path / "config.json").write_text(json.dumps(cfg))
     fig = tmp_path / "figures" / "giga"
     fig.mkdir(parents=True)
     K = np.array([[540.0, 0, 320.0], [0, 540.0, 240.0], [0, 0, 1]])
@@ -75,7 +76,7 @@ def test_merged_table_holds_both_scene_kinds(tmp_path):
     for scene, gsr in (("pile", 60.0), ("packed", 80.0)):
         (tmp_path / scene).mkdir()
         (tmp_path / scene / "summary.json").write_text(json.dumps(
-            {"models": {"vgiga": _summary([gsr], [gsr - 10])}, "config": {"scene": scene}}))
+            {"vgiga": {**_summary([gsr], [gsr - 10]), "scene": scene}}))
     report.write_table(tmp_path / "pile", merge=[tmp_path / "packed"])
     lines = (tmp_path / "pile" / "table.md").read_text().splitlines()
     assert lines[0].startswith("| Method | Pile GSR (%) | Pile DR (%) | Packed GSR (%)")

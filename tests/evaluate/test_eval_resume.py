@@ -66,7 +66,7 @@ def test_server_killed_mid_run_keeps_rounds_and_the_run_resumes(model_repo, tmp_
     failures = [json.loads(x) for x in (out / "failures.jsonl").read_text().splitlines()]
     assert failures and failures[0]["status"] == "failed"
     assert "ConnectionFailed" in failures[0]["error"] or "Unavailable" in failures[0]["error"]
-    summary = json.loads((out / "summary.json").read_text())["models"]["vgiga"]
+    summary = json.loads((out / "summary.json").read_text())["vgiga"]
     assert summary["missing_rounds"] == 1
     assert "Incomplete run" in (out / "report.md").read_text()
 
