@@ -144,6 +144,9 @@ def main() -> int:
 
         # --- one client, interleaved -------------------------------------------------
         lat: dict[str, list[float]] = {k: [] for k in ("in-process", *TRANSPORTS)}
+        # Client-seen latency minus the server's own inference time: what the service adds,
+        # much less sensitive to background load than a ratio of two p50s.
+        overhead: dict[str, list[float]] = {k: [] for k in TRANSPORTS}
         fails = {k: 0 for k in lat}
         for i in range(a.requests):
             t = time.perf_counter()
@@ -152,14 +155,17 @@ def main() -> int:
             for k in TRANSPORTS:
                 t = time.perf_counter()
                 try:
-                    clients[k].detect(grid, seed=i, **fields)
+                    resp = clients[k].detect(grid, seed=i, **fields)
                 except Exception:  # counted, the run goes on
                     fails[k] += 1
                     continue
                 lat[k].append(time.perf_counter() - t)
+                overhead[k].append(lat[k][-1] - resp.timing_ms["inference"] / 1e3)
         one = {k: {"p50_ms": pct(v, 50) * 1e3, "p99_ms": pct(v, 99) * 1e3,
                    "throughput": len(v) / sum(v) if v else 0.0, "failed": fails[k]}
                for k, v in lat.items()}
+        for k in TRANSPORTS:
+            one[k]["overhead_p50_ms"] = pct(overhead[k], 50) * 1e3
         results["one_client"] = one
 
         # --- throughput ------------------------------------------------------------------
@@ -183,8 +189,10 @@ def main() -> int:
             for b in (1, 2, 4, 8):
                 r = run_clients(inproc_batched(b), 1, a.seconds / 2)
                 best[f"batch {b}"] = max(best.get(f"batch {b}", 0.0), r["throughput"] * b)
-            r = run_clients(inproc_batched(1), 2, a.seconds / 2)
-            best["2 threads"] = max(best.get("2 threads", 0.0), r["throughput"])
+            for threads in (2, 8):
+                r = run_clients(inproc_batched(1), threads, a.seconds / 2)
+                key = f"{threads} threads"
+                best[key] = max(best.get(key, 0.0), r["throughput"])
             for k in TRANSPORTS:
                 many[k].append(run_clients(service_factory(k), 8, a.seconds))
         best_key = max(best, key=best.get)
@@ -213,11 +221,12 @@ def main() -> int:
           f"max_grasps={a.max_grasps}")
     print(f"\none client ({a.requests} interleaved requests each)")
     print(f"{'path':<12} {'p50 ms':>9} {'p99 ms':>9} {'req/s':>8} {'failed':>7} "
-          f"{'p50 / in-process':>17}")
+          f"{'p50 / in-process':>17} {'added p50 ms':>13}")
     base = one["in-process"]["p50_ms"]
     for k, v in one.items():
+        added = f"{v['overhead_p50_ms']:13.2f}" if "overhead_p50_ms" in v else f"{'-':>13}"
         print(f"{k:<12} {v['p50_ms']:9.1f} {v['p99_ms']:9.1f} {v['throughput']:8.2f} "
-              f"{v['failed']:7d} {v['p50_ms'] / base:17.3f}")
+              f"{v['failed']:7d} {v['p50_ms'] / base:17.3f} {added}")
     print("\nin-process throughput (req/s): " + ", ".join(f"{k} {v:.2f}" for k, v in best.items())
           + f"; best: {best_key}")
     print(f"\neight clients ({a.rounds} rounds of {a.seconds:g} s, median)")
