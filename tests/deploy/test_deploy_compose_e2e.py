@@ -37,8 +37,6 @@ import subprocess
 import sys
 import threading
 import time
-import urllib.error
-import urllib.request
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,6 +52,7 @@ from deployfiles import (
     dockerfile_stages,
     envoy_binary,
     free_port,
+    http_get,
     k8s_object,
     vgiga_executable,
 )
@@ -110,19 +109,9 @@ def _executable(name: str) -> str:
     return {"vgiga": vgiga_executable(), "python": sys.executable}.get(name, name)
 
 
-def _get(url: str, timeout: float = 5.0) -> tuple[int, bytes]:
-    try:
-        with urllib.request.urlopen(url, timeout=timeout) as resp:
-            return resp.status, resp.read()
-    except urllib.error.HTTPError as exc:
-        return exc.code, exc.read()
-    except (urllib.error.URLError, OSError):
-        return 0, b""
-
-
 def _wait_ok(url: str, topo: Topology) -> None:
     end = time.monotonic() + START_TIMEOUT_S
-    while _get(url, 2.0)[0] != 200:
+    while http_get(url, 2.0)[0] != 200:
         dead = [p.args for p in topo.procs if p.poll() is not None]
         if dead or time.monotonic() > end:
             raise AssertionError(f"{url} not ready (exited: {dead})\n{topo.tail_logs()}")
@@ -217,7 +206,7 @@ def topology(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Topology]:
 
 def _requests_by(url: str, transport: str, route: str) -> dict[str, float]:
     """vgiga_requests_total of one replica for one route, by status."""
-    status, body = _get(f"{url}/metrics")
+    status, body = http_get(f"{url}/metrics")
     assert status == 200
     out: dict[str, float] = {}
     for family in text_string_to_metric_families(body.decode()):
@@ -238,7 +227,7 @@ def test_probe_paths_answer_on_the_live_servers(topology: Topology) -> None:
                                                      "startupProbe")}
     for r in topology.replicas:
         for path in k8s_paths | {"/metrics"}:
-            assert _get(r.url + path)[0] == 200, path
+            assert http_get(r.url + path)[0] == 200, path
         compose_check = [_executable(a) for a in server["healthcheck"]["test"][1:]]
         compose_check[-1] = compose_check[-1].replace("127.0.0.1:8000", f"127.0.0.1:{r.http}")
         assert subprocess.run(compose_check, cwd=REPO, check=False, timeout=30).returncode == 0
@@ -380,7 +369,7 @@ def test_model_swap_under_load_fails_no_request(topology: Topology) -> None:
             r.proc.send_signal(signal.SIGHUP)
         end = time.monotonic() + 120
         for r in topology.replicas:
-            while json.loads(_get(f"{r.url}/models/{MODEL}")[1] or b"{}").get(
+            while json.loads(http_get(f"{r.url}/models/{MODEL}")[1] or b"{}").get(
                     "latest_version") != latest + 2:
                 assert time.monotonic() < end, topology.tail_logs()
                 time.sleep(0.1)
