@@ -100,3 +100,23 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "curve and a temperature sweep. Writes OUT/diversity.json and report.md.",
     )
     evaluate_cli.add_diversity_arguments(p)
+
+    # The main job (demo.py): server on the shipped default model + a short evaluation.
+    p = add_command(
+        sub, "demo", handler="vgiga_sim.demo:demo_command", extra="sim",
+        help="the main job: serve the shipped default model and run a short clutter-removal "
+             "evaluation (pile and packed) against it through the API",
+        description="Start `vgiga serve` on the model repository (default: the repository's "
+                    "shipped models/), wait until it is ready, run a short clutter-removal "
+                    "evaluation of its default model per scene kind through the client, "
+                    "print GSR/DR and where the reports are, then stop the server.",
+    )
+    p.add_argument("--models", default=None,
+                   help="model repository (default: $VGIGA_MODELS, else the shipped models/)")
+    p.add_argument("--out", default="runs/demo", help="output folder (reports, server log)")
+    p.add_argument("--scenes", nargs="+", default=["pile", "packed"], help="scene kinds")
+    p.add_argument("--rounds", type=int, default=3, help="rounds per seed and scene kind")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0], help="evaluation seeds")
+    p.add_argument("--workers", type=int, default=2, help="simulation worker processes")
+    p.add_argument("--grpc", action="store_true", help="talk to the server over gRPC")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
