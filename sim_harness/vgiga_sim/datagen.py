@@ -10,7 +10,8 @@ Reusable pieces (the benchmark's dense ground truth uses them):
 - `sample_grasp_points(cloud, rng, n)` draws grasp points (position + base rotation) from a
   point cloud with outward normals, as VGN/GIGA do;
 - `label_grasp_point(scene, position, base_rotation)` tries every yaw at one grasp point
-  from the snapshot and returns each yaw's outcome and width;
+  from the snapshot and returns each yaw's outcome and width; the result depends only on
+  the scene and the grasp, not on the trials run before (see `restore`);
 - `single_label(outcomes, widths)` reduces a yaw sweep to VGN/GIGA's one label.
 
 Frames and units: world frame of `vgiga_proto.grid` (metres, radians, quaternions x, y,
@@ -193,6 +194,26 @@ def prepare_scene(world: World, spec: SceneSpec | None = None) -> PreparedScene:
     return PreparedScene(world, gripper, world.save_state())
 
 
+# Far apart and far from everything: no two bodies' boxes overlap there.
+_FLUSH_SPACING = 10.0  # m
+
+
+def restore(scene: PreparedScene) -> None:
+    """Put `scene` back into its snapshot, with no memory of earlier trials.
+
+    PyBullet's restoreState restores poses, velocities and joints but keeps the contact
+    manifolds (with their warm-start impulses) of the last trial, which made a trial's
+    close-and-lift depend on the trials before it. Moving every body apart and running
+    collision detection drops all manifolds; the restore then puts the bodies back. So a
+    grasp point's labels depend only on the scene and the grasp, in any order."""
+    c = scene.world.client
+    for i, body in enumerate([*scene.world.objects, scene.gripper.body]):
+        c.resetBasePositionAndOrientation(body, [0.0, _FLUSH_SPACING * (i + 1), 100.0],
+                                          [0.0, 0.0, 0.0, 1.0])
+    c.performCollisionDetection()
+    scene.world.restore_state(scene.state_id)
+
+
 @dataclass(frozen=True)
 class YawSweep:
     """Outcomes (K,) int8 (`gripper.Outcome` values) and widths (K,) m of the yaws
@@ -216,7 +237,7 @@ def label_grasp_point(scene: PreparedScene, position: np.ndarray,
     outcomes = np.empty(len(yaws), dtype=np.int8)
     widths = np.empty(len(yaws), dtype=np.float64)
     for k, yaw in enumerate(yaws):
-        scene.world.restore_state(scene.state_id)
+        restore(scene)
         t0 = time.perf_counter()
         result = scene.gripper.execute(Transform(base * Rotation.from_rotvec([0, 0, yaw]),
                                                  position))
@@ -282,7 +303,8 @@ def _has_broken_mesh(world: World) -> bool:
 @dataclass
 class SceneResult:
     """One finished scene: its spec, its record (np.savez_compressed bytes), label counts
-    for the manifest, and timings (s) / peak memory (bytes) for benchmarks."""
+    for the manifest, and timings (wall s; `cpu_s` CPU s of the worker) and memory
+    (bytes) for benchmarks."""
 
     index: int
     scene_id: str
@@ -308,7 +330,7 @@ class SceneMaker:
         cfg = self.config
         if not 0 <= index < cfg.num_scenes:
             raise ValueError(f"scene index {index} outside 0..{cfg.num_scenes - 1}")
-        t_start = time.perf_counter()
+        t_start, cpu_start = time.perf_counter(), time.process_time()
         for attempt in range(MAX_SCENE_ATTEMPTS):
             seeds = SceneSeeds.derive(cfg.master_seed, index, attempt)
             count = int(seeds.count.poisson(OBJECT_COUNT_LAMBDA)) + 1
@@ -316,8 +338,10 @@ class SceneMaker:
                                   cfg.object_set)
             if not spec.objects or _has_broken_mesh(self.world):
                 continue
+            # Trials (and views) start from the scene rebuilt from its spec, not from the
+            # settled world, so that the stored spec alone reproduces every label.
+            scene = prepare_scene(self.world, spec)  # parks the hand out of every view
             t_built = time.perf_counter()
-            scene = prepare_scene(self.world)  # parks the hand out of every view
             views = camera.datagen_views(seeds.views, cfg.sampling_views)
             volumes, _ = tsdf.observe(self.world.client, views,
                                       resolutions=(tsdf.CLOUD_RESOLUTION,))
@@ -339,6 +363,9 @@ class SceneMaker:
 
         G, K = cfg.grasps_per_scene, YAW_COUNT
         positions, base_quats = sample_grasp_points(cloud, seeds.grasps, G)
+        # Label the grasps exactly as stored (float32), so the files reproduce the labels.
+        positions = positions.astype(np.float32).astype(np.float64)
+        base_quats = base_quats.astype(np.float32).astype(np.float64)
         outcomes = np.empty((G, K), dtype=np.int8)
         widths = np.empty((G, K), dtype=np.float64)
         for g in range(G):
@@ -377,6 +404,7 @@ class SceneMaker:
             "build_s": t_built - t_start, "render_s": t_rendered - t_built,
             "occupancy_s": t_occ - t_rendered, "trials_s": t_trials - t_occ,
             "early_trial_s": scene.times.early, "full_trial_s": scene.times.full,
+            "cpu_s": time.process_time() - cpu_start,
             "objects": len(spec.objects), "attempts": attempt + 1,
             "peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
             "rss_bytes": _current_rss(), "pid": os.getpid(),

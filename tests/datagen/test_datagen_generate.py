@@ -100,6 +100,25 @@ def test_files_match_the_documented_format(one_worker):
     assert manifest["bytes"] == sum(p.stat().st_size for p in (one_worker / "scenes").iterdir())
 
 
+def test_the_stored_spec_reproduces_the_labels(one_worker):
+    # What the benchmark's dense ground truth relies on: rebuild a scene from its json
+    # and label any grasp point with the same machinery, in any order.
+    from vgiga_sim import datagen
+    from vgiga_sim.world import World
+
+    sid = "000000-0000001"
+    arrays, spec_json = load(one_worker)[sid]
+    with World() as world:
+        scene = datagen.prepare_scene(world, SceneSpec.from_json(spec_json))
+        for g in (5, 0, G - 1):
+            sweep = datagen.label_grasp_point(scene, arrays["grasp_pos"][g],
+                                              arrays["grasp_base_quat"][g])
+            np.testing.assert_array_equal(sweep.outcomes, arrays["yaw_outcome"][g])
+            np.testing.assert_array_equal(sweep.widths.astype(np.float16),
+                                          arrays["yaw_width"][g])
+        scene.release()
+
+
 def test_two_workers_make_the_same_dataset_as_one(one_worker, tmp_path):
     generate(CONFIG, tmp_path / "w2", workers=2, progress=False)
     assert_same(load(one_worker), load(tmp_path / "w2"))
