@@ -8,16 +8,16 @@ folders with W = 1 and W = 2 on the same rounds, and prints:
 - rounds per minute, overall (including worker start-up) and steady state (from the
   first finished round to the last);
 - per round, the wall time split into scene generation, observation (render + noise +
-  40^3 and 120^3 fusion), detect requests (client-side latency) and grasp execution, and
-  the simulator's share against inference;
+  40^3 fusion), detect requests (client-side latency; the 120^3 cloud fusion runs
+  meanwhile) and grasp execution, and the simulator's share against inference;
 - the server's own time per request (from its timing_ms).
 
     python benchmarks/bench_evaluate.py [--models DIR] [--model NAME] [--rounds 4]
         [--seeds 0 1] [--scene pile]
 
 A random-initialised model fails most grasps, so its rounds are short (2 failures); a
-trained model makes longer rounds. Numbers depend on the machine and on what else runs
-on it: `uptime` is printed too.
+trained model makes longer rounds with more close-and-lift executions. Numbers depend on
+the machine and on what else runs on it: `uptime` is printed too.
 """
 
 from __future__ import annotations
@@ -42,7 +42,8 @@ def run(url: str, out: Path, args: argparse.Namespace, workers: int) -> tuple[fl
     t0 = time.perf_counter()
     run_evaluation({"server": url, "out": str(out), "rounds": args.rounds, "seeds": args.seeds,
                     "models": [args.model] if args.model else [], "workers": workers,
-                    "scene": args.scene, "progress": False, "figure_steps": 0})
+                    "scene": args.scene, "progress": False, "figure_steps": 0,
+                    "min_quality": args.min_quality})
     wall = time.perf_counter() - t0
     recs = [json.loads(p.read_text()) for p in sorted((out / "rounds").rglob("*.json"))]
     return wall, recs
@@ -63,12 +64,12 @@ def report(title: str, wall: float, recs: list[dict], done_at: list[float]) -> N
           + f", total {total.mean():.2f}")
     sim = sum(phases[k].sum() for k in ("scene", "observe", "execute"))
     print(f"simulator side {sim / total.sum():.0%} of round time, detect requests "
-          f"{phases['detect'].sum() / total.sum():.0%}")
+          f"{phases['detect'].sum() / total.sum():.0%} (the 120^3 cloud fusion, "
+          f"{phases['cloud'].mean():.2f} s per round, overlaps the requests)")
     lat = np.array([q["latency_ms"] for r in recs for q in r["requests"]])
-    server = np.array([s["server_timing_ms"].get("total", np.nan) for r in recs
-                       for s in r["steps"]])
+    server = np.array([q["server_ms"] for r in recs for q in r["requests"]], dtype=float)
     print(f"detect latency (client) mean {lat.mean():.0f} ms, median {np.median(lat):.0f} ms; "
-          f"server total per grasped step mean {np.nanmean(server):.0f} ms")
+          f"server's own time mean {np.nanmean(server):.0f} ms")
 
 
 def main() -> None:
@@ -78,7 +79,12 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=4)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     ap.add_argument("--scene", default="pile")
+    ap.add_argument("--min-quality", type=float, default=None,
+                    help="default: 0.9 (GIGA) with --models, 0.0 for the random model, whose "
+                         "qualities sit near 0.5 and would end every round at once")
     args = ap.parse_args()
+    if args.min_quality is None:
+        args.min_quality = 0.9 if args.models else 0.0
     print(f"machine: {os.cpu_count()} CPUs; uptime: {os.popen('uptime').read().strip()}")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)

@@ -37,7 +37,7 @@ import os
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Self
@@ -289,23 +289,29 @@ class RoundRunner:
         self.intrinsic = camera.CameraIntrinsic()
         self.extrinsic = camera.eval_side_view()
         self.client = Client(cfg.server, transport=cfg.transport, timeout=cfg.request_timeout_s)
+        self._cloud_pool = ThreadPoolExecutor(1, thread_name_prefix="cloud")
 
     def close(self) -> None:
+        self._cloud_pool.shutdown()
         self.world.close()
         self.client.close()
 
     def observe(self, rng: np.random.Generator, rgb: bool = False
-                ) -> tuple[np.ndarray, int, float, np.ndarray | None]:
-        """Render the side view with noise; (40^3 wire-encoded TSDF, points in the cropped
-        120^3 cloud, seconds spent on the 40^3 fusion, rgb or None)."""
+                ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray | None]:
+        """Render the side view with noise; (40^3 wire-encoded TSDF, the noisy depth image,
+        seconds spent on the 40^3 fusion, rgb or None)."""
         depth, image = camera.render(self.world.client, self.intrinsic, self.extrinsic, rgb=rgb)
         depth = noise.apply_noise(depth, self.cfg.noise, rng)
         t0 = time.perf_counter()
         grid40 = tsdf.fuse([depth], [self.extrinsic], self.intrinsic).get_grid()
-        integration_s = time.perf_counter() - t0
+        return grid40, depth, time.perf_counter() - t0, image
+
+    def cloud_points(self, depth: np.ndarray) -> tuple[int, float]:
+        """(points in the cropped 120^3 cloud of `depth`, seconds it took)."""
+        t0 = time.perf_counter()
         cloud = tsdf.fuse([depth], [self.extrinsic], self.intrinsic,
                           resolution=tsdf.CLOUD_RESOLUTION).get_cloud()
-        return grid40, len(cloud), integration_s, image
+        return len(cloud), time.perf_counter() - t0
 
     def detect(self, model: ModelRef, volume: np.ndarray, seed: int,
                retries: list[dict[str, Any]]) -> tuple[Any, float]:
@@ -333,11 +339,12 @@ class RoundRunner:
             ) -> dict[str, Any]:
         """Play one round; the record written to rounds/<model>/<seed>-<round>.json.
 
-        `phases_s` splits its wall time: scene generation, observation (render, noise, both
-        fusions), detect requests (client side, retries included) and grasp execution."""
+        `phases_s` splits its wall time: scene generation, observation (render, noise, 40^3
+        fusion), detect requests (client side, retries included) and grasp execution;
+        `cloud` (the 120^3 fusion) runs during the detect requests."""
         cfg = self.cfg
         t_start = time.perf_counter()
-        phases = dict.fromkeys(("scene", "observe", "detect", "execute"), 0.0)
+        phases = dict.fromkeys(("scene", "observe", "cloud", "detect", "execute"), 0.0)
         s_seed = scene_seed(seed, round_id)
         spec = generate_scene(self.world, cfg.scene, cfg.num_objects, s_seed, cfg.object_set)
         phases["scene"] = time.perf_counter() - t_start
@@ -365,16 +372,23 @@ class RoundRunner:
                 break
             capture = figure_dir is not None and step < cfg.figure_steps
             t0 = time.perf_counter()
-            volume, cloud_points, integration_s, rgb = self.observe(rng, rgb=capture)
+            volume, depth, integration_s, rgb = self.observe(rng, rgb=capture)
             phases["observe"] += time.perf_counter() - t0
-            if cloud_points == 0:
-                end = "empty_cloud"
-                break
+            # The 120^3 cloud only decides whether the workspace looks empty (facts §7.1
+            # step b); it is fused while the server works on the request, whose answer is
+            # dropped when the cloud is empty, so the outcome is the same as in sequence.
+            cloud = self._cloud_pool.submit(self.cloud_points, depth)
             t0 = time.perf_counter()
             resp, latency_ms = self.detect(model, volume, detect_seed(seed, round_id, step),
                                            retries)
             phases["detect"] += time.perf_counter() - t0
+            cloud_points, cloud_s = cloud.result()
+            phases["cloud"] += cloud_s
+            if cloud_points == 0:
+                end = "empty_cloud"
+                break
             requests.append({"step": step, "latency_ms": latency_ms,
+                             "server_ms": resp.timing_ms.get("total"),
                              "num_grasps": len(resp.grasps), "model_version": resp.model.version})
             if not resp.grasps:
                 if capture:

@@ -22,7 +22,7 @@ def _strip_timing(rec: dict) -> dict:
     rec = dict(rec)
     for k in ("seconds", "retries", "phases_s"):
         rec.pop(k)
-    rec["requests"] = [{k: v for k, v in q.items() if k != "latency_ms"}
+    rec["requests"] = [{k: v for k, v in q.items() if k not in ("latency_ms", "server_ms")}
                        for q in rec["requests"]]
     rec["steps"] = [{k: v for k, v in s.items()
                      if k not in ("latency_ms", "server_timing_ms", "integration_s")}
