@@ -38,6 +38,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor, as_completed
+from contextlib import closing
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Self
@@ -556,6 +557,15 @@ def _progress(total: int, enabled: bool) -> Any:
                 file=sys.stderr, smoothing=0.1)
 
 
+def _store_round(out: Path, rec: dict[str, Any]) -> None:
+    """Keep a finished round: its file first (what a rerun skips on), then the logs."""
+    atomic_write(round_path(out, rec["model"], rec["seed"], rec["round"]), json.dumps(rec))
+    _append_lines(out / "grasps.jsonl", _grasp_lines(rec))
+    csv_path = out / "rounds.csv"
+    _append_lines(csv_path, _csv_text([_round_row(rec)],
+                                      header=not csv_path.exists()).splitlines())
+
+
 def run_evaluation(config: EvalConfig | dict[str, Any], merge: Sequence[Path] = ()
                    ) -> dict[str, Any]:
     """Run (or resume) the benchmark described by `config`; return the summary dict
@@ -585,29 +595,26 @@ def run_evaluation(config: EvalConfig | dict[str, Any], merge: Sequence[Path] = 
     failed_in_a_row = 0
     bar = _progress(len(tasks), cfg.progress)
     try:
-        for result in _results(cfg, tasks):
-            if result["status"] == "ok":
-                rec = result["record"]
-                atomic_write(round_path(out, rec["model"], rec["seed"], rec["round"]),
-                             json.dumps(rec))
-                _append_lines(out / "grasps.jsonl", _grasp_lines(rec))
-                csv_path = out / "rounds.csv"
-                _append_lines(csv_path, _csv_text([_round_row(rec)],
-                                                  header=not csv_path.exists()).splitlines())
-                failed_in_a_row = 0
-                bar.update(1)
-                continue
-            failures.append(result)
-            _append_lines(out / "failures.jsonl", [json.dumps(result)])
-            if result["status"] == "fatal":
-                raise EvaluationError(f"the server refused a request ({result['error']}); "
-                                      "finished rounds are kept")
-            failed_in_a_row += 1
-            if failed_in_a_row >= cfg.max_failed_rounds:
-                raise EvaluationError(
-                    f"{failed_in_a_row} rounds in a row could not reach the server (last: "
-                    f"{result['error']}); finished rounds are kept in {out}, rerun the same "
-                    "command to resume")
+        # Closed explicitly so that an abort stops the workers now, not when the
+        # traceback is collected.
+        with closing(_results(cfg, tasks)) as results:
+            for result in results:
+                if result["status"] == "ok":
+                    _store_round(out, result["record"])
+                    failed_in_a_row = 0
+                    bar.update(1)
+                    continue
+                failures.append(result)
+                _append_lines(out / "failures.jsonl", [json.dumps(result)])
+                if result["status"] == "fatal":
+                    raise EvaluationError(f"the server refused a request ({result['error']}); "
+                                          "finished rounds are kept")
+                failed_in_a_row += 1
+                if failed_in_a_row >= cfg.max_failed_rounds:
+                    raise EvaluationError(
+                        f"{failed_in_a_row} rounds in a row could not reach the server (last: "
+                        f"{result['error']}); finished rounds are kept in {out}, rerun the same "
+                        "command to resume")
     finally:
         bar.close()
         summary = finish(out, cfg, models, merge)
