@@ -39,6 +39,7 @@ from vgiga_sim.evaluate import (
     ModelRef,
     RunSettings,
     atomic_write,
+    check_scenes,
     derive_seed,
     resolve_models,
     retry_call,
@@ -189,6 +190,7 @@ def run_diversity(config: DiversityConfig | dict[str, Any]) -> dict[str, Any]:
     cfg = config if isinstance(config, DiversityConfig) else DiversityConfig.from_dict(config)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
+    check_scenes(cfg)
     models = resolve_models(cfg)
     temps = [cfg.temperature, *[t for t in cfg.temperatures if t != cfg.temperature]]
     options = {k: getattr(cfg, k) for k in ("num_samples", "min_quality")

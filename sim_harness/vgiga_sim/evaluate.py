@@ -50,6 +50,7 @@ from vgiga_client import Client, errors
 from vgiga_proto.grid import MAX_OPENING
 from vgiga_sim import camera, metrics, noise, report, tsdf
 from vgiga_sim.gripper import Gripper
+from vgiga_sim.objects import get_object_set
 from vgiga_sim.scenes import generate_scene, get_scene_kind
 from vgiga_sim.transform import Transform
 from vgiga_sim.world import World
@@ -95,6 +96,9 @@ class RunSettings:
             raise ValueError(f"num_objects must be >= 1, got {self.num_objects}")
         if self.temperature is not None and self.temperature < 0:
             raise ValueError(f"temperature must be >= 0, got {self.temperature}")
+        if self.noise not in ("none", *noise.NOISE_MODELS):
+            raise ValueError(f"unknown depth noise {self.noise!r}; choose one of "
+                             f"{', '.join(['none', *noise.NOISE_MODELS])}")
         for spec in self.models:
             parse_model_spec(spec)
 
@@ -514,6 +518,17 @@ def _results(cfg: EvalConfig, tasks: list[tuple[ModelRef, int, int, str | None]]
 # --------------------------------------------------------------------------- the run
 
 
+def check_scenes(cfg: RunSettings) -> str:
+    """The object set the scenes draw from (the kind's test set by default); a clear error
+    for an unknown scene kind or object set, before any server call."""
+    try:
+        object_set = cfg.object_set or get_scene_kind(cfg.scene).default_test_set
+        get_object_set(object_set)
+    except KeyError as exc:
+        raise EvaluationError(exc.args[0]) from None
+    return object_set
+
+
 def resolve_models(cfg: RunSettings) -> list[ModelRef]:
     """Check the requested models against the server (waiting for it to come up) and
     name the default model when none was given."""
@@ -577,6 +592,7 @@ def run_evaluation(config: EvalConfig | dict[str, Any], merge: Sequence[Path] = 
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     _check_resume(cfg, out)
+    check_scenes(cfg)
     models = resolve_models(cfg)
     atomic_write(out / "config.json", json.dumps(cfg.to_dict(), indent=2))
 
@@ -661,7 +677,7 @@ def finish(out: Path, cfg: EvalConfig, models: list[ModelRef], merge: Sequence[P
            ) -> dict[str, Any]:
     """Rewrite the logs in (model, seed, round) order, the summary, table and report (whose
     Table I also shows the runs in the `merge` folders)."""
-    object_set = cfg.object_set or get_scene_kind(cfg.scene).default_test_set
+    object_set = check_scenes(cfg)
     grasp_lines: list[str] = []
     rows: list[dict[str, Any]] = []
     for model in models:

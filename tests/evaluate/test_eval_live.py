@@ -121,6 +121,10 @@ def test_unknown_model_and_changed_protocol_are_refused(live_server, tmp_path):
         evaluate.EvalConfig.from_dict(eval_config(live_server.url, out)).to_dict()))
     with pytest.raises(evaluate.EvaluationError, match="noise: was 'dex', now 'none'"):
         evaluate.run_evaluation(eval_config(live_server.url, out, noise="none"))
+    with pytest.raises(evaluate.EvaluationError, match="unknown object set 'nope'"):
+        evaluate.run_evaluation(eval_config(live_server.url, tmp_path / "c", object_set="nope"))
+    with pytest.raises(ValueError, match="unknown depth noise 'foo'; choose one of none, dex"):
+        evaluate.EvalConfig.from_dict(eval_config(live_server.url, tmp_path, noise="foo"))
     with pytest.raises(ValueError, match="unknown EvalConfig keys \\['roundz'\\]"):
         evaluate.EvalConfig.from_dict({"server": "x", "out": "y", "roundz": 3})
 
