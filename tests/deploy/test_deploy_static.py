@@ -347,6 +347,24 @@ def test_k8s_manifests_validate_against_the_api_schema() -> None:
                      "HorizontalPodAutoscaler", "PodDisruptionBudget"}
 
 
+def test_k8s_models_loader_mounts_the_model_volume_writable() -> None:
+    path = K8S / "tools" / "models-loader.yaml"
+    (pod,) = list(yaml.safe_load_all(path.read_text()))
+    kubernetes_validate.validate(pod, K8S_VERSION, strict=True)
+    (ctr,) = pod["spec"]["containers"]
+    deployment = k8s_object("Deployment", "vgiga-server")["spec"]["template"]["spec"]
+    server = deployment["containers"][0]
+    assert ctr["image"] == server["image"]
+    (mount,) = ctr["volumeMounts"]
+    assert not mount.get("readOnly")
+    assert mount["mountPath"] == next(m["mountPath"] for m in server["volumeMounts"]
+                                      if m["name"] == "models")
+    claim = pod["spec"]["volumes"][0]["persistentVolumeClaim"]["claimName"]
+    assert claim == k8s_object("PersistentVolumeClaim", claim)["metadata"]["name"]
+    assert pod["spec"]["securityContext"]["runAsUser"] == \
+        deployment["securityContext"]["runAsUser"]  # what it writes, the servers can read
+
+
 def test_k8s_validation_is_strict() -> None:
     dep = copy.deepcopy(k8s_object("Deployment", "vgiga-server"))
     dep["spec"]["template"]["spec"]["containers"][0]["readinesProbe"] = {}
