@@ -101,7 +101,7 @@ def main() -> int:
                     help="one-client samples per path (interleaved)")
     ap.add_argument("--seconds", type=float, default=15.0,
                     help="length of each throughput round")
-    ap.add_argument("--rounds", type=int, default=2, help="throughput rounds per path")
+    ap.add_argument("--rounds", type=int, default=3, help="throughput rounds per path")
     ap.add_argument("--num-samples", type=int, default=10)
     ap.add_argument("--max-grasps", type=int, default=32)
     ap.add_argument("--server-arg", action="append", default=[],
@@ -183,23 +183,32 @@ def main() -> int:
                 return lambda seed: c.detect(grid, seed=seed, **fields)
             return factory
 
-        best: dict[str, float] = {}
+        configs = {f"batch {b}": (inproc_batched(b), 1, b) for b in (1, 2, 4, 8)}
+        configs.update({f"{n} threads": (inproc_batched(1), n, 1) for n in (2, 8)})
+
+        def inproc_rate(key: str, seconds: float) -> float:
+            factory, threads, per_call = configs[key]
+            return run_clients(factory, threads, seconds)["throughput"] * per_call
+
+        # Find the best in-process configuration, then alternate it with the service in
+        # each round, so that each ratio compares phases seconds apart.
+        scan = {k: inproc_rate(k, a.seconds / 3) for k in configs}
+        best_key = max(scan, key=scan.get)
+        bases: list[float] = []
         many: dict[str, list[dict]] = {k: [] for k in TRANSPORTS}
         for _ in range(a.rounds):
-            for b in (1, 2, 4, 8):
-                r = run_clients(inproc_batched(b), 1, a.seconds / 2)
-                best[f"batch {b}"] = max(best.get(f"batch {b}", 0.0), r["throughput"] * b)
-            for threads in (2, 8):
-                r = run_clients(inproc_batched(1), threads, a.seconds / 2)
-                key = f"{threads} threads"
-                best[key] = max(best.get(key, 0.0), r["throughput"])
+            bases.append(inproc_rate(best_key, a.seconds))
             for k in TRANSPORTS:
-                many[k].append(run_clients(service_factory(k), 8, a.seconds))
-        best_key = max(best, key=best.get)
+                r = run_clients(service_factory(k), 8, a.seconds)
+                r["ratio"] = r["throughput"] / bases[-1]
+                many[k].append(r)
+        best = {"scan": scan, "best_config": best_key, "rounds": bases,
+                "median": statistics.median(bases)}
         results["in_process_throughput"] = best
         eight = {}
         for k, rounds in many.items():
             eight[k] = {"throughput": statistics.median(r["throughput"] for r in rounds),
+                        "ratio": statistics.median(r["ratio"] for r in rounds),
                         "p50_ms": statistics.median(r["p50_ms"] for r in rounds),
                         "p99_ms": max(r["p99_ms"] for r in rounds),
                         "failed": sum(r["failed"] for r in rounds),
@@ -227,22 +236,24 @@ def main() -> int:
         added = f"{v['overhead_p50_ms']:13.2f}" if "overhead_p50_ms" in v else f"{'-':>13}"
         print(f"{k:<12} {v['p50_ms']:9.1f} {v['p99_ms']:9.1f} {v['throughput']:8.2f} "
               f"{v['failed']:7d} {v['p50_ms'] / base:17.3f} {added}")
-    print("\nin-process throughput (req/s): " + ", ".join(f"{k} {v:.2f}" for k, v in best.items())
-          + f"; best: {best_key}")
-    print(f"\neight clients ({a.rounds} rounds of {a.seconds:g} s, median)")
+    print("\nin-process throughput scan (req/s): "
+          + ", ".join(f"{k} {v:.2f}" for k, v in best["scan"].items())
+          + f"; best: {best_key}, per round: "
+          + ", ".join(f"{v:.2f}" for v in best["rounds"]))
+    print(f"\neight clients ({a.rounds} rounds of {a.seconds:g} s, each after an in-process "
+          f"round of {best_key}; medians)")
     print(f"{'path':<12} {'req/s':>8} {'p50 ms':>9} {'p99 ms':>9} {'failed':>7} "
-          f"{'/ best in-process':>18}")
+          f"{'/ in-process':>13}")
     for k, v in eight.items():
         print(f"{k:<12} {v['throughput']:8.2f} {v['p50_ms']:9.1f} {v['p99_ms']:9.1f} "
-              f"{v['failed']:7d} {v['throughput'] / best[best_key]:18.3f}")
+              f"{v['failed']:7d} {v['ratio']:13.3f}")
     print("server batches: " + "; ".join(results["server_batches"]))
     checks = {
         "REST binary p50 <= 1.10 x in-process": one["rest-binary"]["p50_ms"] <= 1.10 * base,
         "gRPC p50 <= 1.10 x in-process": one["grpc"]["p50_ms"] <= 1.10 * base,
         "8-client throughput >= 0.9 x best in-process (REST binary)":
-            eight["rest-binary"]["throughput"] >= 0.9 * best[best_key],
-        "8-client throughput >= 0.9 x best in-process (gRPC)":
-            eight["grpc"]["throughput"] >= 0.9 * best[best_key],
+            eight["rest-binary"]["ratio"] >= 0.9,
+        "8-client throughput >= 0.9 x best in-process (gRPC)": eight["grpc"]["ratio"] >= 0.9,
         "no failed request": all(v["failed"] == 0 for v in (*one.values(), *eight.values())),
     }
     print()

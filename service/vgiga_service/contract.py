@@ -200,6 +200,13 @@ def parse_fields(raw: Mapping[str, Any], *, from_text: bool, where: str = "") ->
     return out
 
 
+def parse_version(text: str | None) -> int | None:
+    """A version given as text (OIP URLs and messages); empty = the latest."""
+    if not text:
+        return None
+    return parse_fields({"version": text}, from_text=True)["version"]
+
+
 def build_request(values: np.ndarray, fields: Mapping[str, Any]) -> DetectRequest:
     """Combine a checked TSDF grid and validated fields into a DetectRequest."""
     params = DetectParams(**{

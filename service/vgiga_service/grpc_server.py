@@ -23,7 +23,7 @@ from vgiga_service.contract import (
     ModelRef,
     check_request_id,
     outcome_to_proto,
-    parse_fields,
+    parse_version,
     request_from_proto,
 )
 from vgiga_service.errors import ServiceError, invalid
@@ -164,7 +164,7 @@ class InferenceServicer(oip_pb2_grpc.GRPCInferenceServiceServicer, _Guarded):
     async def ModelReady(self, request: oip_pb2.ModelReadyRequest,  # noqa: N802
                          context: Any) -> oip_pb2.ModelReadyResponse:
         try:
-            self.service.repository.resolve(request.name, _version(request.version))
+            self.service.repository.resolve(request.name, parse_version(request.version))
         except ServiceError:
             return oip_pb2.ModelReadyResponse(ready=False)
         return oip_pb2.ModelReadyResponse(ready=not self.service.draining)
@@ -178,7 +178,7 @@ class InferenceServicer(oip_pb2_grpc.GRPCInferenceServiceServicer, _Guarded):
                             context: grpc.aio.ServicerContext) -> oip_pb2.ModelMetadataResponse:
         async def call() -> Any:
             repo = self.service.repository
-            entry = repo.resolve(request.name, _version(request.version))
+            entry = repo.resolve(request.name, parse_version(request.version))
             md = oip.model_metadata(request.name, sorted(repo.loaded()[request.name]),
                                     bool(entry.model.predicts_width))
             tm = oip_pb2.ModelMetadataResponse.TensorMetadata
@@ -227,9 +227,6 @@ class InferenceServicer(oip_pb2_grpc.GRPCInferenceServiceServicer, _Guarded):
 
         return await self.guard("ModelInfer", context, call)
 
-
-def _version(text: str) -> int | None:
-    return parse_fields({"version": text}, from_text=True)["version"] if text else None
 
 
 async def build_grpc_server(service: Service, host: str, port: int) -> tuple[grpc.aio.Server,

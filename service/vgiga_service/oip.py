@@ -35,6 +35,7 @@ from vgiga_service.contract import (
     check_grid,
     grid_from_bytes,
     parse_fields,
+    parse_version,
 )
 from vgiga_service.errors import invalid
 
@@ -101,7 +102,7 @@ def request_from_tensors(tensors: list[OipTensor], parameters: Mapping[str, Any]
         raw[key] = value
     raw["model"] = model
     if version:
-        raw["version"] = parse_fields({"version": version}, from_text=True)["version"]
+        raw["version"] = parse_version(version)
     fields = parse_fields(raw, from_text=True, where="parameters.")
     by_name = {t.name: t for t in tensors}
     unknown = set(by_name) - {"tsdf", "origin"}
@@ -190,6 +191,71 @@ def select_outputs(tensors: list[OipTensor], requested: list[str]) -> list[OipTe
 def response_parameters(out: DetectOutcome) -> dict[str, Any]:
     return {"model_digest": out.model.digest,
             "timing_ms": json.dumps({k: round(float(v), 3) for k, v in out.timing_ms.items()})}
+
+
+def parse_rest_body(body: bytes, header_length: str | None) -> tuple[dict, list[OipTensor]]:
+    """An OIP REST infer body: the JSON inference header, then (binary tensor extension,
+    `Inference-Header-Content-Length` given) the raw input tensors in input order."""
+    if header_length is not None:
+        if not header_length.isdigit() or int(header_length) > len(body):
+            raise invalid("Inference-Header-Content-Length", f"must be an integer no larger "
+                          f"than the body ({len(body)} bytes), got {header_length!r}")
+        head, binary = body[:int(header_length)], body[int(header_length):]
+    else:
+        head, binary = body, b""
+    try:
+        doc = json.loads(head)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise invalid("body", f"the inference header is not valid JSON ({exc})") from None
+    if not isinstance(doc, dict):
+        raise invalid("body", "the inference header must be a JSON object")
+    inputs = doc.get("inputs")
+    if not isinstance(inputs, list):
+        raise invalid("inputs", "must be a list of tensors")
+    tensors, offset = [], 0
+    for i, t in enumerate(inputs):
+        if not isinstance(t, dict) or not isinstance(t.get("name"), str):
+            raise invalid(f"inputs[{i}]", "must be an object with name, datatype, shape")
+        name, dtype, shape = t["name"], t.get("datatype"), t.get("shape")
+        if not isinstance(shape, list):
+            raise invalid(f"inputs[{name}].shape", "must be a list of integers")
+        size = (t.get("parameters") or {}).get("binary_data_size")
+        if size is None:
+            tensors.append(tensor_from_list(name, dtype, shape, t.get("data")))
+            continue
+        if not isinstance(size, int) or size < 0 or offset + size > len(binary):
+            raise invalid(f"inputs[{name}].parameters.binary_data_size",
+                          f"{size!r} does not fit the {len(binary) - offset} binary bytes "
+                          "left in the body")
+        tensors.append(tensor_from_bytes(name, dtype, shape, binary[offset:offset + size]))
+        offset += size
+    if offset != len(binary):
+        raise invalid("body", f"{len(binary) - offset} binary bytes follow the inputs")
+    return doc, tensors
+
+
+def rest_response(out: DetectOutcome, doc: dict, params: Mapping[str, Any]
+                  ) -> tuple[bytes, int | None]:
+    """The OIP REST infer answer, and the JSON header's length when outputs are binary."""
+    requested = [o for o in doc.get("outputs") or [] if isinstance(o, dict)]
+    outputs = select_outputs(output_tensors(out), [o.get("name") for o in requested])
+    binary = params.get("binary_data_output") == "true" or any(
+        (o.get("parameters") or {}).get("binary_data") for o in requested)
+    head: dict[str, Any] = {"model_name": out.model.name, "model_version": str(out.model.version),
+                            "id": out.request_id, "parameters": response_parameters(out),
+                            "outputs": []}
+    blobs = []
+    for t in outputs:
+        entry: dict[str, Any] = {"name": t.name, "datatype": t.datatype, "shape": t.shape}
+        if binary:
+            data = t.array.tobytes()
+            entry["parameters"] = {"binary_data_size": len(data)}
+            blobs.append(data)
+        else:
+            entry["data"] = t.array.tolist()
+        head["outputs"].append(entry)
+    text = json.dumps(head, separators=(",", ":")).encode()
+    return (text + b"".join(blobs), len(text)) if binary else (text, None)
 
 
 INPUTS = [("tsdf", "FP32", [40, 40, 40]), ("origin", "FP64", [3])]

@@ -23,7 +23,7 @@ from vgiga_service.contract import (
     TSDF_NBYTES,
     check_request_id,
     outcome_to_json,
-    parse_fields,
+    parse_version,
     request_from_json,
     request_from_raw,
     request_json_schema,
@@ -267,7 +267,7 @@ def _add_oip_routes(app: FastAPI, service: Service, limit: int) -> None:
         return _json_response(oip.server_metadata())
 
     def metadata(name: str, version: str | None) -> dict:
-        entry = service.repository.resolve(name, _version(version))
+        entry = service.repository.resolve(name, parse_version(version))
         versions = sorted(service.repository.loaded()[name])
         return oip.model_metadata(name, versions, bool(entry.model.predicts_width))
 
@@ -281,7 +281,7 @@ def _add_oip_routes(app: FastAPI, service: Service, limit: int) -> None:
 
     def model_ready(name: str, version: str | None) -> Response:
         try:
-            service.repository.resolve(name, _version(version))
+            service.repository.resolve(name, parse_version(version))
         except ServiceError:
             return _json_response({"name": name, "ready": False}, 503)
         return _json_response({"name": name, "ready": not service.draining})
@@ -298,59 +298,20 @@ def _add_oip_routes(app: FastAPI, service: Service, limit: int) -> None:
         t0 = time.perf_counter()
         deadline = parse_timeout(request.headers.get("x-timeout-ms"))
         body = await read_body(request, limit)
-        header_len = request.headers.get(OIP_HEADER_LENGTH)
-        if header_len is not None:
-            if not header_len.isdigit() or int(header_len) > len(body):
-                raise invalid("Inference-Header-Content-Length", f"must be an integer no larger "
-                              f"than the body ({len(body)} bytes), got {header_len!r}")
-            head, binary = body[:int(header_len)], body[int(header_len):]
-        else:
-            head, binary = body, b""
-        try:
-            doc = json.loads(head)
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise invalid("body", f"the inference header is not valid JSON ({exc})") from None
-        if not isinstance(doc, dict):
-            raise invalid("body", "the inference header must be a JSON object")
+        doc, tensors = oip.parse_rest_body(body, request.headers.get(OIP_HEADER_LENGTH))
         rid = check_request_id(doc.get("id") or request.headers.get("x-request-id"),
                                new_request_id)
         request.state.request_id = rid
-        tensors, offset = [], 0
-        inputs = doc.get("inputs")
-        if not isinstance(inputs, list):
-            raise invalid("inputs", "must be a list of tensors")
-        for i, t in enumerate(inputs):
-            if not isinstance(t, dict) or not isinstance(t.get("name"), str):
-                raise invalid(f"inputs[{i}]", "must be an object with name, datatype, shape")
-            tname, dtype, shape = t["name"], t.get("datatype"), t.get("shape")
-            if not isinstance(shape, list):
-                raise invalid(f"inputs[{tname}].shape", "must be a list of integers")
-            size = (t.get("parameters") or {}).get("binary_data_size")
-            if size is not None:
-                if not isinstance(size, int) or size < 0 or offset + size > len(binary):
-                    raise invalid(f"inputs[{tname}].parameters.binary_data_size",
-                                  f"{size!r} does not fit the {len(binary) - offset} binary "
-                                  "bytes left in the body")
-                tensors.append(oip.tensor_from_bytes(tname, dtype, shape,
-                                                     binary[offset:offset + size]))
-                offset += size
-            else:
-                tensors.append(oip.tensor_from_list(tname, dtype, shape, t.get("data")))
-        if offset != len(binary):
-            raise invalid("body", f"{len(binary) - offset} binary bytes follow the inputs")
         params = oip.params_from_json(doc.get("parameters"))
         req = oip.request_from_tensors(tensors, params, name, version)
         out = await service.detect(req, rid, deadline=deadline,
                                    parse_ms=(time.perf_counter() - t0) * 1000.0, t_start=t0)
         request.state.model = out.model
-        requested = doc.get("outputs") or []
-        names = [o.get("name") for o in requested if isinstance(o, dict)]
-        outputs = oip.select_outputs(oip.output_tensors(out),
-                                     names)
-        binary_out = params.get("binary_data_output") == "true" or any(
-            (o.get("parameters") or {}).get("binary_data") for o in requested
-            if isinstance(o, dict))
-        return _infer_response(out, outputs, binary_out, rid)
+        content, head_len = oip.rest_response(out, doc, params)
+        if head_len is None:
+            return Response(content, media_type="application/json")
+        return Response(content, media_type="application/octet-stream",
+                        headers={"Inference-Header-Content-Length": str(head_len)})
 
     @app.post("/v2/models/{name}/infer", tags=["OIP v2"])
     async def infer_latest(name: str, request: Request) -> Response:
@@ -360,28 +321,3 @@ def _add_oip_routes(app: FastAPI, service: Service, limit: int) -> None:
     async def infer_version(name: str, version: str, request: Request) -> Response:
         return await infer(request, name, version)
 
-
-def _version(text: str | None) -> int | None:
-    if text is None or text == "":
-        return None
-    return parse_fields({"version": text}, from_text=True)["version"]
-
-
-def _infer_response(out: Any, outputs: list[oip.OipTensor], binary: bool, rid: str) -> Response:
-    head: dict[str, Any] = {"model_name": out.model.name, "model_version": str(out.model.version),
-                            "id": rid, "parameters": oip.response_parameters(out), "outputs": []}
-    blobs = []
-    for t in outputs:
-        entry: dict[str, Any] = {"name": t.name, "datatype": t.datatype, "shape": t.shape}
-        if binary:
-            data = t.array.tobytes()
-            entry["parameters"] = {"binary_data_size": len(data)}
-            blobs.append(data)
-        else:
-            entry["data"] = t.array.tolist()
-        head["outputs"].append(entry)
-    text = json.dumps(head, separators=(",", ":")).encode()
-    if not binary:
-        return Response(text, media_type="application/json")
-    return Response(text + b"".join(blobs), media_type="application/octet-stream",
-                    headers={"Inference-Header-Content-Length": str(len(text))})
