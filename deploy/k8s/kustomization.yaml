@@ -1,5 +1,4 @@
 # vgiga server on Kubernetes: `kubectl apply -k deploy/k8s` (see docs/deployment.md).
-# Set the image to the one you pushed:  kustomize edit set image vgiga-service=REGISTRY/vgiga-service:TAG
 apiVersion: kustomize.config.k8s.io/v1beta1
 kind: Kustomization
 resources:
@@ -9,3 +8,9 @@ resources:
   - service.yaml
   - hpa.yaml
   - pdb.yaml
+# Where your cluster pulls the service image from: set newName to the image you pushed
+# (docker tag vgiga-service:0.1.0 REGISTRY/vgiga-service:0.1.0 && docker push ...).
+images:
+  - name: vgiga-service
+    newName: vgiga-service
+    newTag: 0.1.0

@@ -365,6 +365,15 @@ def test_k8s_models_loader_mounts_the_model_volume_writable() -> None:
         deployment["securityContext"]["runAsUser"]  # what it writes, the servers can read
 
 
+def test_kustomization_sets_the_service_image() -> None:
+    kust = yaml.safe_load((K8S / "kustomization.yaml").read_text())
+    (image,) = kust["images"]
+    (ctr,) = _pod()["spec"]["containers"]
+    compose = compose_config()
+    assert image["name"] == ctr["image"].split(":")[0]
+    assert f"{image['newName']}:{image['newTag']}" == compose["services"]["server"]["image"]
+
+
 def test_k8s_validation_is_strict() -> None:
     dep = copy.deepcopy(k8s_object("Deployment", "vgiga-server"))
     dep["spec"]["template"]["spec"]["containers"][0]["readinesProbe"] = {}
