@@ -568,8 +568,11 @@ def _check_resume(cfg: EvalConfig, out: Path) -> None:
 
 
 def _progress(total: int, enabled: bool) -> Any:
+    # rate_noinv: always rounds/s (tqdm would switch to s/round below one round a second).
     return tqdm(total=total, unit="round", desc="clutter removal", disable=not enabled,
-                file=sys.stderr, smoothing=0.1)
+                file=sys.stderr, smoothing=0.1,
+                bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} "
+                           "[{elapsed}<{remaining}, {rate_noinv_fmt}]")
 
 
 def _store_round(out: Path, rec: dict[str, Any]) -> None:
@@ -668,6 +671,7 @@ def summarize(out: Path, cfg: EvalConfig, models: list[ModelRef]) -> dict[str, A
         s["versions"] = sorted({q["model_version"] for q in reqs})
         s["latency_ms_mean"] = float(np.mean([q["latency_ms"] for q in reqs])) if reqs else 0.0
         s["requests"] = len(reqs)
+        s["round_seconds_mean"] = float(np.mean([rec["seconds"] for rec in recs.values()]))
         s["end_reasons"] = dict(sorted(ends.items()))
         summary[model.label] = s
     return summary

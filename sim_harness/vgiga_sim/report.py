@@ -305,11 +305,12 @@ def write_report(out: Path, merge: Sequence[Path] = ()) -> Path:
         parts.append("## Table I\n\n" + table_one(load_results([*merge, out])))
         parts.append("## Per seed\n\n" + per_seed_table(summary))
         parts.append(f"![per seed]({plot_per_seed(summary, out / 'per_seed.png').name})\n")
-        lines = ["| Model | Versions answering | Mean detect latency (ms) | Round ends |",
-                 "|---|---|---|---|"]
+        lines = ["| Model | Versions answering | Mean detect latency (ms) | "
+                 "Mean round time (s) | Round ends |", "|---|---|---|---|---|"]
         for m, s in summary.items():
+            ends = ", ".join(f"{k} {v}" for k, v in s["end_reasons"].items())
             lines.append(f"| {m} | {', '.join(map(str, s['versions']))} | "
-                         f"{s['latency_ms_mean']:.1f} | {s['end_reasons']} |")
+                         f"{s['latency_ms_mean']:.1f} | {s['round_seconds_mean']:.2f} | {ends} |")
         parts.append("## Runs\n\n" + "\n".join(lines) + "\n")
     order = list(summary) if summary_path.exists() else []
     folders = sorted((p for p in (out / "figures").glob("*") if p.is_dir()),

@@ -47,6 +47,7 @@ def test_write_report_from_a_summary_and_a_snapshot(tmp_path):
                                      "1": {"rounds": 1, "attempts": 5, "successes": 3,
                                            "objects": 5}},
                         "missing_rounds": 0, "versions": [1], "latency_ms_mean": 12.0,
+                        "round_seconds_mean": 1.5,
                         "end_reasons": {"consecutive_failures": 2}}}
     cfg = {"scene": "pile", "noise": "dex", "rounds": 1, "seeds": [0, 1], "num_objects": 5,
            "max_consecutive_failures": 2, "server": "http://x", "transport": "rest"}
