@@ -3,7 +3,8 @@
 Runs `vgiga generate` (the real runner, spawned workers, real PyBullet and Open3D) into a
 temporary folder, once with 1 worker and once with 2, and prints:
 - labelled grasp points per second (a point = its whole 6-yaw sweep), steady state
-  (from the first finished scene to the last) and overall (including worker start-up);
+  (from the first finished scene to the last) and overall (including worker start-up),
+  and per CPU-second of a worker (unaffected by other jobs on a shared machine);
 - time per trial, split into trials that fail on contact before closing and trials that
   close and lift, with their shares;
 - the positive fraction (grasp points with a successful yaw, and single trials);
@@ -50,6 +51,9 @@ def report(title: str, wall: float, done: list[tuple[float, SceneResult]]) -> No
         steady = sum(r.counts["grasp_points"] for _, r in done[1:]) / (done[-1][0] - done[0][0])
         print(f"labelled grasp points/s: {steady:.1f} steady state (after the first scene), "
               f"{points / wall:.1f} overall incl. start-up")
+    cpu = sum(r.stats["cpu_s"] for _, r in done)
+    print(f"per worker: {points / cpu:.1f} labelled grasp points per CPU-second of a worker "
+          f"(what one worker makes on a core of its own)")
     early = np.concatenate([r.stats["early_trial_s"] for _, r in done])
     full = np.concatenate([r.stats["full_trial_s"] for _, r in done])
     trials = len(early) + len(full)

@@ -443,10 +443,10 @@ def generate(config: GenerateConfig, out: Path, *, workers: int = 1, resume: boo
             bar.write(f"vgiga generate: {message}", file=sys.stderr)
 
         try:
-            if ray_address is not None:
+            if todo and ray_address is not None:
                 run_ray(ray_address, config, workers, todo, on_result, data.fail, log)
-            else:
-                pool = LocalPool(config, min(workers, max(1, len(todo))), log)
+            elif todo:
+                pool = LocalPool(config, min(workers, len(todo)), log)
                 try:
                     pool.run(todo, on_result, data.fail)
                 except BaseException:
