@@ -42,7 +42,7 @@ services:
     # No published ports: replicas (--scale) are reached through the proxy only.
     expose: ["8000", "50051"]
     healthcheck:
-      test: ["CMD", "python", "deploy/probe.py", "http://127.0.0.1:8000/healthz"]
+      test: ["CMD", "python", "/opt/vgiga/deploy/probe.py", "http://127.0.0.1:8000/healthz"]
       interval: 10s
       timeout: 3s
       retries: 3
@@ -76,7 +76,7 @@ services:
     # so that the proxy's per-request balancing over the replicas is what gets measured.
     command:
       - python
-      - deploy/probe.py
+      - /opt/vgiga/deploy/probe.py
       - --wait
       - "600"
       - http://proxy:8000/readyz

@@ -49,6 +49,6 @@ USER 10001:10001
 # Liveness only (the process answers); readiness (/readyz) is for load balancers.
 # Shell form so that a port changed through VGIGA_HTTP_PORT is followed.
 HEALTHCHECK --interval=10s --timeout=3s --start-period=120s --retries=3 \
-    CMD python deploy/probe.py "http://127.0.0.1:${VGIGA_HTTP_PORT}/healthz"
+    CMD python /opt/vgiga/deploy/probe.py "http://127.0.0.1:${VGIGA_HTTP_PORT}/healthz"
 STOPSIGNAL SIGTERM
 CMD ["vgiga", "serve"]

@@ -27,6 +27,7 @@ COMPOSE_FILE = DEPLOY / "docker-compose.yml"
 ENVOY_FILE = DEPLOY / "envoy" / "envoy.yaml"
 K8S = DEPLOY / "k8s"
 DOCKERFILES = ("service.Dockerfile", "harness.Dockerfile")
+IMAGE_WORKDIR = "/opt/vgiga"  # holds deploy/*.py in both images, as the repo does
 
 
 def _tool(module: str, path_of: str) -> Path:
@@ -169,6 +170,13 @@ def k8s_object(kind: str, name: str) -> dict[str, Any]:
         if doc["kind"] == kind and doc["metadata"]["name"] == name:
             return doc
     raise AssertionError(f"no {kind} {name!r} in deploy/k8s")
+
+
+def in_repo(arg: str) -> str:
+    """A path under the images' /opt/vgiga as the same file in this checkout."""
+    if arg.startswith(IMAGE_WORKDIR + "/"):
+        return str(REPO / arg[len(IMAGE_WORKDIR) + 1:])
+    return arg
 
 
 def free_port() -> int:

@@ -22,7 +22,7 @@ only what names a container's world is translated:
 | `/models` (bind mount of the model repository)   | a tmp model repository                 |
 | `/reports` (bind mount of deploy/reports)        | a tmp folder                           |
 | `/etc/envoy/envoy.yaml`                          | the translated copy of envoy.yaml      |
-| image WORKDIR /opt/vgiga (holds deploy/*.py)     | the repo root                          |
+| /opt/vgiga in the images (holds deploy/*.py)     | the repo root                          |
 | `vgiga`, `python` in the images                  | this venv's `vgiga` and interpreter    |
 | image ENV + compose `environment`                | the processes' environment (+ PATH)    |
 | 127.0.0.1 inside a server container (health     | that replica's 127.0.0.K               |
@@ -55,12 +55,14 @@ import pytest
 import yaml
 from deployfiles import (
     ENVOY_FILE,
+    IMAGE_WORKDIR,
     REPO,
     compose_config,
     dockerfile_stages,
     envoy_binary,
     free_port,
     http_get,
+    in_repo,
     k8s_object,
     vgiga_executable,
 )
@@ -152,7 +154,7 @@ class Topology:
         for container, local in (("/reports", self.reports), ("/models", self.models)):
             if arg == container or arg.startswith(container + "/"):
                 arg = str(local) + arg[len(container):]
-        return arg
+        return in_repo(arg)
 
     def publish(self) -> None:
         """Point `server` at the replicas that run, as the compose DNS does."""
@@ -295,11 +297,13 @@ def test_probe_paths_answer_on_the_live_servers(topology: Topology) -> None:
     for r in topology.replicas:
         for path in k8s_paths | {"/metrics"}:
             assert http_get(r.url + path)[0] == 200, path
-        compose_check = [_executable(a) for a in server["healthcheck"]["test"][1:]]
+        compose_check = [in_repo(_executable(a)) for a in server["healthcheck"]["test"][1:]]
         compose_check[-1] = compose_check[-1].replace("127.0.0.1:8000", f"{r.host}:{r.http}")
         assert subprocess.run(compose_check, cwd=REPO, check=False, timeout=30).returncode == 0
-        image = subprocess.run(["/bin/sh", "-c", image_check.replace("127.0.0.1", r.host)],
-                               cwd=REPO, env=r.env, check=False, timeout=30)
+        local_check = image_check.replace("127.0.0.1", r.host).replace(
+            f"{IMAGE_WORKDIR}/", f"{REPO}/")
+        image = subprocess.run(["/bin/sh", "-c", local_check], cwd=REPO, env=r.env,
+                               check=False, timeout=30)
         assert image.returncode == 0, "the image's HEALTHCHECK fails on a live server"
     with grpc.insecure_channel(f"127.0.0.1:{topology.proxy_grpc}") as channel:
         health = health_pb2_grpc.HealthStub(channel).Check(health_pb2.HealthCheckRequest(),
@@ -418,12 +422,13 @@ def test_model_swap_under_load_fails_no_request(topology: Topology) -> None:
         assert {v for _, _, v in traffic.answers} == {latest}
 
         # Version latest+1 by POST /models/NAME/reload on every replica, as
-        # `docker compose exec --index K server python deploy/reload.py NAME` runs it.
+        # `docker compose exec --index K server python /opt/vgiga/deploy/reload.py NAME`.
         _drop_version(topology, latest + 1)
         for r in topology.replicas:
-            done = subprocess.run([sys.executable, "deploy/reload.py", MODEL,
-                                   "--server", r.url], cwd=REPO, env=r.env,
-                                  capture_output=True, text=True, timeout=300, check=False)
+            reload_py = in_repo(f"{IMAGE_WORKDIR}/deploy/reload.py")
+            done = subprocess.run([sys.executable, reload_py, MODEL, "--server", r.url],
+                                  cwd=REPO, env=r.env, capture_output=True, text=True,
+                                  timeout=300, check=False)
             assert done.returncode == 0, done.stderr
             assert f"version {latest + 1}: loaded" in done.stdout
         reloaded = time.monotonic()

@@ -27,12 +27,14 @@ from deployfiles import (
     DEPLOY,
     DOCKERFILES,
     ENVOY_FILE,
+    IMAGE_WORKDIR,
     K8S,
     REPO,
     build_context,
     compose_config,
     dockerfile_stages,
     envoy_binary,
+    in_repo,
     k8s_documents,
     k8s_object,
     vgiga_executable,
@@ -66,9 +68,9 @@ def _flags(argv: list[str]) -> list[str]:
 
 def _local(argv: list[str]) -> list[str]:
     """A container command as it runs here: `vgiga` and `python` from this environment,
-    paths relative to the images' WORKDIR /opt/vgiga, which holds deploy/ as the repo."""
+    the images' /opt/vgiga (which holds deploy/ as the repo does) is the repo."""
     exe = {"vgiga": vgiga_executable(), "python": sys.executable}
-    return [exe.get(argv[0], argv[0]), *argv[1:]]
+    return [exe.get(argv[0], argv[0]), *(in_repo(a) for a in argv[1:])]
 
 
 def _split_wait(argv: list[str]) -> tuple[list[str], list[str]]:
@@ -117,7 +119,7 @@ def test_compose_server_command_env_and_ports(compose: dict[str, Any]) -> None:
     grace = float(server["stop_grace_period"].rstrip("s"))
     assert grace > settings.drain_timeout_s, "SIGKILL would cut the drain short"
     hc = server["healthcheck"]["test"]
-    assert hc[:3] == ["CMD", "python", "deploy/probe.py"]
+    assert hc[:3] == ["CMD", "python", f"{IMAGE_WORKDIR}/deploy/probe.py"]
     assert hc[3] == f"http://127.0.0.1:{PORTS['http']}/healthz"
 
 
@@ -142,8 +144,8 @@ def test_compose_token_and_eval_knobs_interpolate() -> None:
 def test_compose_evaluation_command(compose: dict[str, Any]) -> None:
     ev = compose["services"]["evaluate"]
     wait, cmd = _split_wait(ev["command"])
-    assert wait[:2] == ["python", "deploy/probe.py"]
-    assert (DEPLOY / "probe.py").is_file()
+    assert wait[:2] == ["python", f"{IMAGE_WORKDIR}/deploy/probe.py"]
+    assert Path(in_repo(wait[1])) == DEPLOY / "probe.py"
     probe_help = _help(_local(wait[:2]))
     for flag in _flags(wait):
         assert flag in probe_help
@@ -281,7 +283,7 @@ def test_dockerfile_runtime_stage(name: str) -> None:
     assert uid.isdigit() and int(uid) != 0, "the image must run as a numeric non-root user"
     assert final.all("STOPSIGNAL")[-1][0] == ("SIGTERM",)
     (workdir,), _ = final.all("WORKDIR")[-1]
-    assert workdir == "/opt/vgiga"
+    assert workdir == IMAGE_WORKDIR
     copied = {Path(v[-1]) / Path(src).name if v[-1].endswith("/") else Path(v[-1])
               for v, _ in final.all("COPY") for src in v[:-1]}
     assert Path("/opt/vgiga/deploy/probe.py") in copied
@@ -317,7 +319,8 @@ def test_service_image_ports_env_health_and_torch_args(compose: dict[str, Any]) 
     assert not {k for k in env if k.startswith("VGIGA_")} - _settings_env_names()
     (kind, check), flags = final.all("HEALTHCHECK")[-1]
     assert kind == "CMD"
-    assert check == 'python deploy/probe.py "http://127.0.0.1:${VGIGA_HTTP_PORT}/healthz"'
+    assert check == ('python /opt/vgiga/deploy/probe.py '
+                     '"http://127.0.0.1:${VGIGA_HTTP_PORT}/healthz"')
     assert any(f.startswith("--start-period=") for f in flags)
 
 
