@@ -11,6 +11,11 @@ when the cloud is empty or no grasp comes back. GSR = successes / attempts and
 DR = successes / objects present at the start of each round, pooled over the rounds of
 one seed; mean ± population std over seeds (facts §7.2).
 
+Rounds run in this process (one worker), in spawned worker processes (`--workers W`) or
+on Ray actors (`--ray ADDRESS`), each worker with its own World and client; results come
+back to this process, which alone writes the output folder, so every way gives the same
+files.
+
 Output folder (`--out`); every file that is (re)written goes through a temporary name and
 a rename, the two logs are appended one whole finished round at a time:
   config.json                the run's config (a rerun must match its protocol keys)
@@ -130,6 +135,7 @@ class EvalConfig(RunSettings):
     max_grasps: int | None = None
     figure_steps: int = 3
     max_failed_rounds: int = 3
+    ray_address: str | None = None  # run rounds on Ray actors ("local": a private instance)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -340,9 +346,11 @@ class RoundRunner:
         return retry_call(call, initial_s=cfg.retry_initial_s, max_s=cfg.retry_max_s,
                           budget_s=cfg.retry_budget_s, retryable=RETRYABLE, on_retry=note)
 
-    def run(self, model: ModelRef, seed: int, round_id: int, figure_dir: Path | None
-            ) -> dict[str, Any]:
-        """Play one round; the record written to rounds/<model>/<seed>-<round>.json.
+    def run(self, model: ModelRef, seed: int, round_id: int, capture: bool
+            ) -> tuple[dict[str, Any], dict[str, bytes]]:
+        """Play one round: (the record written to rounds/<model>/<seed>-<round>.json,
+        {file name: npz bytes} of the first `figure_steps` steps when `capture`). Nothing
+        is written here: the caller owns the output folder (workers may be remote).
 
         `phases_s` splits its wall time: scene generation, observation (render, noise, 40^3
         fusion), detect requests (client side, retries included) and grasp execution;
@@ -359,6 +367,7 @@ class RoundRunner:
         steps: list[dict[str, Any]] = []
         retries: list[dict[str, Any]] = []
         requests: list[dict[str, Any]] = []
+        snapshots: dict[str, bytes] = {}
         successes = 0
         # Every success removes an object and failures come at most `limit` in a row, so
         # a round has at most objects * (limit + 1) attempts; the cap only guards a
@@ -375,9 +384,9 @@ class RoundRunner:
             if step == step_cap:
                 end = "step_limit"
                 break
-            capture = figure_dir is not None and step < cfg.figure_steps
+            snap = capture and step < cfg.figure_steps
             t0 = time.perf_counter()
-            volume, depth, integration_s, rgb = self.observe(rng, rgb=capture)
+            volume, depth, integration_s, rgb = self.observe(rng, rgb=snap)
             phases["observe"] += time.perf_counter() - t0
             # The 120^3 cloud only decides whether the workspace looks empty (facts §7.1
             # step b); it is fused while the server works on the request, whose answer is
@@ -396,9 +405,9 @@ class RoundRunner:
                              "server_ms": resp.timing_ms.get("total"),
                              "num_grasps": len(resp.grasps), "model_version": resp.model.version})
             if not resp.grasps:
-                if capture:
-                    self._snapshot(figure_dir, model, seed, round_id, step, rgb, resp,
-                                   "no grasp returned")
+                if snap:
+                    snapshots[f"{seed}-{round_id}-{step}.npz"] = self._snapshot(
+                        seed, round_id, step, rgb, resp, "no grasp returned")
                 end = "no_detection"
                 break
             g = resp.grasps[0]
@@ -429,9 +438,9 @@ class RoundRunner:
                 "integration_s": integration_s,
                 "objects_left": self.world.num_objects,
             })
-            if capture:
-                self._snapshot(figure_dir, model, seed, round_id, step, rgb, resp,
-                               outcome.reason.name.lower())
+            if snap:
+                snapshots[f"{seed}-{round_id}-{step}.npz"] = self._snapshot(
+                    seed, round_id, step, rgb, resp, outcome.reason.name.lower())
         return {
             "model": model.label, "model_name": model.name, "pinned_version": model.version,
             "seed": seed, "round": round_id, "scene_seed": s_seed,
@@ -439,11 +448,11 @@ class RoundRunner:
             "attempts": len(steps), "successes": successes, "end": end, "steps": steps,
             "requests": requests, "retries": retries, "seconds": time.perf_counter() - t_start,
             "phases_s": phases,
-        }
+        }, snapshots
 
-    def _snapshot(self, figure_dir: Path, model: ModelRef, seed: int, round_id: int, step: int,
-                  rgb: np.ndarray, resp: Any, outcome: str) -> None:
-        """Save the render and every returned grasp of one step for the Fig. 5 picture;
+    def _snapshot(self, seed: int, round_id: int, step: int, rgb: np.ndarray, resp: Any,
+                  outcome: str) -> bytes:
+        """The render and every returned grasp of one step (npz) for the Fig. 5 picture;
         grasps of models without a width are drawn fully open."""
         gs = resp.grasps
         buf = io.BytesIO()
@@ -454,7 +463,7 @@ class RoundRunner:
             widths=np.array([g.width if g.width is not None else MAX_OPENING for g in gs]),
             qualities=np.array([g.quality for g in gs]), chosen=0 if gs else -1,
             outcome=np.array(outcome), seed=seed, round=round_id, step=step)
-        atomic_write(figure_dir / model.label / f"{seed}-{round_id}-{step}.npz", buf.getvalue())
+        return buf.getvalue()
 
 
 # --------------------------------------------------------------------------- workers
@@ -467,18 +476,20 @@ def _worker_init(cfg_dict: dict[str, Any]) -> None:
     _RUNNER = RoundRunner(EvalConfig.from_dict(cfg_dict))
 
 
-def _worker_run(task: tuple[ModelRef, int, int, str | None]) -> dict[str, Any]:
+Task = tuple[ModelRef, int, int, bool]  # model, seed, round, capture the figure steps
+
+
+def _worker_run(task: Task) -> dict[str, Any]:
     assert _RUNNER is not None, "worker not initialised"
     return _run_task(_RUNNER, task)
 
 
-def _run_task(runner: RoundRunner, task: tuple[ModelRef, int, int, str | None]
-              ) -> dict[str, Any]:
+def _run_task(runner: RoundRunner, task: Task) -> dict[str, Any]:
     """Run a round; failures come back as a record instead of killing the pool."""
-    model, seed, round_id, figure_dir = task
+    model, seed, round_id, capture = task
     try:
-        rec = runner.run(model, seed, round_id, Path(figure_dir) if figure_dir else None)
-        return {"status": "ok", "record": rec}
+        rec, snapshots = runner.run(model, seed, round_id, capture)
+        return {"status": "ok", "record": rec, "snapshots": snapshots}
     except RETRYABLE as exc:
         status = "failed"
         error = exc
@@ -489,10 +500,48 @@ def _run_task(runner: RoundRunner, task: tuple[ModelRef, int, int, str | None]
             "error": f"{type(error).__name__}: {error}", "time": time.time()}
 
 
-def _results(cfg: EvalConfig, tasks: list[tuple[ModelRef, int, int, str | None]]
-             ) -> Iterator[dict[str, Any]]:
-    """Yield task results as they finish: in this process for one worker, else from a
-    pool of spawned processes (each with its own World and client)."""
+class _RayRoundWorker:
+    """A Ray actor holding one RoundRunner (one World, one client) for its lifetime."""
+
+    def __init__(self, cfg_dict: dict[str, Any]) -> None:
+        self.runner = RoundRunner(EvalConfig.from_dict(cfg_dict))
+
+    def run(self, task: Task) -> dict[str, Any]:
+        return _run_task(self.runner, task)
+
+
+def _ray_results(cfg: EvalConfig, tasks: list[Task]) -> Iterator[dict[str, Any]]:
+    """Results from `cfg.workers` Ray actors on the cluster at `cfg.ray_address` ("local"
+    starts a private instance). Every actor must reach `cfg.server`."""
+    try:
+        import ray
+        from ray.util import ActorPool
+    except ModuleNotFoundError as exc:
+        raise EvaluationError("--ray needs the [ray] extra: pip install 'vgiga[ray]'") from exc
+    started = not ray.is_initialized()
+    if started:
+        if cfg.ray_address == "local":
+            ray.init(num_cpus=cfg.workers, include_dashboard=False, log_to_driver=False)
+        else:
+            ray.init(address=cfg.ray_address, log_to_driver=False)
+    actors: list[Any] = []
+    try:
+        actor = ray.remote(num_cpus=1)(_RayRoundWorker)
+        actors = [actor.remote(cfg.to_dict()) for _ in range(min(cfg.workers, len(tasks)))]
+        yield from ActorPool(actors).map_unordered(lambda a, t: a.run.remote(t), tasks)
+    finally:
+        for a in actors:
+            ray.kill(a)
+        if started:
+            ray.shutdown()
+
+
+def _results(cfg: EvalConfig, tasks: list[Task]) -> Iterator[dict[str, Any]]:
+    """Yield task results as they finish: in this process for one worker, from a pool of
+    spawned processes (each with its own World and client), or from Ray actors."""
+    if cfg.ray_address is not None and tasks:
+        yield from _ray_results(cfg, tasks)
+        return
     if cfg.workers == 1 or len(tasks) <= 1:
         runner = RoundRunner(cfg)
         try:
@@ -575,8 +624,10 @@ def _progress(total: int, enabled: bool) -> Any:
                            "[{elapsed}<{remaining}, {rate_noinv_fmt}]")
 
 
-def _store_round(out: Path, rec: dict[str, Any]) -> None:
-    """Keep a finished round: its file first (what a rerun skips on), then the logs."""
+def _store_round(out: Path, rec: dict[str, Any], snapshots: dict[str, bytes]) -> None:
+    """Keep a finished round: its pictures, its file (what a rerun skips on), the logs."""
+    for name, data in snapshots.items():
+        atomic_write(out / "figures" / rec["model"] / name, data)
     atomic_write(round_path(out, rec["model"], rec["seed"], rec["round"]), json.dumps(rec))
     _append_lines(out / "grasps.jsonl", _grasp_lines(rec))
     csv_path = out / "rounds.csv"
@@ -606,9 +657,8 @@ def run_evaluation(config: EvalConfig | dict[str, Any], merge: Sequence[Path] = 
             for r in range(cfg.rounds):
                 if round_path(out, model.label, seed, r).exists():
                     continue
-                fig = str(out / "figures") if (seed, r) == (figure_seed, figure_round) \
-                    and cfg.figure_steps > 0 else None
-                tasks.append((model, seed, r, fig))
+                capture = (seed, r) == (figure_seed, figure_round) and cfg.figure_steps > 0
+                tasks.append((model, seed, r, capture))
 
     failures: list[dict[str, Any]] = []
     failed_in_a_row = 0
@@ -619,7 +669,7 @@ def run_evaluation(config: EvalConfig | dict[str, Any], merge: Sequence[Path] = 
         with closing(_results(cfg, tasks)) as results:
             for result in results:
                 if result["status"] == "ok":
-                    _store_round(out, result["record"])
+                    _store_round(out, result["record"], result["snapshots"])
                     failed_in_a_row = 0
                     bar.update(1)
                     continue

@@ -47,6 +47,10 @@ def add_evaluate_arguments(p: argparse.ArgumentParser) -> None:
                    help="grasps the server returns per request; unset = the server's default")
     p.add_argument("--figure-steps", type=int, default=3,
                    help="steps of the first round to draw with their grasps (0 = none)")
+    p.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="run rounds on the Ray cluster at ADDRESS ('auto' for the running one, "
+                        "'local' for a private local instance), --workers actors; needs [ray] "
+                        "and a --server every node can reach")
     p.add_argument("--report-only", action="store_true",
                    help="rebuild summary, table and report from DIR without a server")
     p.add_argument("--merge", nargs="+", default=[], metavar="OTHER_DIR",
@@ -87,7 +91,8 @@ def evaluate_command(args: argparse.Namespace) -> int:
     try:
         cfg = evaluate.EvalConfig.from_dict({
             **_common(args), "rounds": args.rounds, "seeds": args.seeds,
-            "workers": args.workers, "figure_steps": args.figure_steps})
+            "workers": args.workers, "figure_steps": args.figure_steps,
+            "ray_address": args.ray})
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -75,21 +75,25 @@ def test_one_round_writes_valid_logs_and_summary(live_server, tmp_path):
     assert (out / "rounds" / "vgiga" / "0-0.json").read_bytes() == before
 
 
-def test_models_see_identical_scenes_whatever_the_worker_count(live_server, tmp_path):
+def test_models_see_identical_scenes_whatever_the_workers(live_server, tmp_path):
     cfg = eval_config(live_server.url, tmp_path / "w1", rounds=1, models=["vgiga", "giga:1"],
                       figure_steps=0)
     evaluate.run_evaluation(cfg)
     evaluate.run_evaluation({**cfg, "out": str(tmp_path / "w2"), "workers": 2})
+    evaluate.run_evaluation({**cfg, "out": str(tmp_path / "ray"), "workers": 2,
+                             "ray_address": "local"})
     for r in range(1):
         a = json.loads((tmp_path / "w1" / "rounds" / "vgiga" / f"0-{r}.json").read_text())
         b = json.loads((tmp_path / "w1" / "rounds" / "giga-v1" / f"0-{r}.json").read_text())
         assert a["scene_seed"] == b["scene_seed"] == evaluate.scene_seed(0, r)
         assert a["scene"] == b["scene"] and a["objects"] == b["objects"]
-        # Two processes reproduce the one-process run exactly (same scenes, same grasps).
+        # Two processes, or two Ray actors, reproduce the one-process run exactly.
         for label in ("vgiga", "giga-v1"):
             one = json.loads((tmp_path / "w1" / "rounds" / label / f"0-{r}.json").read_text())
-            two = json.loads((tmp_path / "w2" / "rounds" / label / f"0-{r}.json").read_text())
-            assert _strip_timing(one) == _strip_timing(two)
+            for other in ("w2", "ray"):
+                rec = json.loads((tmp_path / other / "rounds" / label / f"0-{r}.json")
+                                 .read_text())
+                assert _strip_timing(one) == _strip_timing(rec)
     rounds_csv = [(row["model"], row["round"])
                   for row in csv.DictReader((tmp_path / "w2" / "rounds.csv").open())]
     assert rounds_csv == [("vgiga", "0"), ("giga-v1", "0")]
