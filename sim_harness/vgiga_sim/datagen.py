@@ -7,8 +7,9 @@ bytes. The parallel runner is `vgiga_sim.datagen_runner`.
 
 Reusable pieces (the benchmark's dense ground truth uses them):
 - `prepare_scene(world, spec)` rebuilds a scene from its spec and snapshots it;
-- `sample_grasp_points(cloud, rng, n)` draws grasp points (position + base rotation) from a
-  point cloud with outward normals, as VGN/GIGA do;
+- `sampling_cloud(world, rng)` renders and fuses the 6 random views into the cropped
+  120^3 point cloud with normals, and `sample_grasp_points(cloud, rng, n)` draws grasp
+  points (position + base rotation) from it, as VGN/GIGA do;
 - `label_grasp_point(scene, position, base_rotation)` tries every yaw at one grasp point
   from the snapshot and returns each yaw's outcome and width; the result depends only on
   the scene and the grasp, not on the trials run before (see `restore`);
@@ -133,6 +134,17 @@ def grasp_base_rotation(normal: np.ndarray) -> Rotation:
     y /= np.linalg.norm(y)
     x = np.cross(y, z)
     return Rotation.from_matrix(np.column_stack([x, y, z]))
+
+
+def sampling_cloud(world: World, rng: np.random.Generator, views: int = SAMPLING_VIEWS
+                   ) -> tuple[tsdf.PointCloud, list[Transform]]:
+    """The grasp-sampling point cloud of the scene in `world` (facts §2.4, §2.6): `views`
+    random data-generation cameras (noise-free) fused into a 120^3 TSDF, its zero-crossing
+    points with outward normals, cropped to the valid volume. Returns (cloud, the cameras'
+    T_cam_world). The hand must be out of view (a `PreparedScene` parks it)."""
+    extrinsics = camera.datagen_views(rng, views)
+    volumes, _ = tsdf.observe(world.client, extrinsics, resolutions=(tsdf.CLOUD_RESOLUTION,))
+    return volumes[0].get_cloud(), extrinsics
 
 
 def sample_grasp_points(cloud: tsdf.PointCloud, rng: np.random.Generator, n: int
@@ -342,10 +354,7 @@ class SceneMaker:
             # settled world, so that the stored spec alone reproduces every label.
             scene = prepare_scene(self.world, spec)  # parks the hand out of every view
             t_built = time.perf_counter()
-            views = camera.datagen_views(seeds.views, cfg.sampling_views)
-            volumes, _ = tsdf.observe(self.world.client, views,
-                                      resolutions=(tsdf.CLOUD_RESOLUTION,))
-            cloud = volumes[0].get_cloud()
+            cloud, views = sampling_cloud(self.world, seeds.views, cfg.sampling_views)
             if len(cloud) and (cloud.normals[:, 2] > NORMAL_Z_MIN).any():
                 break
             scene.release()
