@@ -39,8 +39,12 @@ services:
         read_only: true
     # As you (like `evaluate`): reads model files that only you may read (a private umask).
     user: "${VGIGA_UID:-1000}:${VGIGA_GID:-1000}"
-    # No published ports: replicas (--scale) are reached through the proxy only.
+    # No published ports: replicas (--scale) are reached through the proxy only, by the
+    # name its config uses for them (the headless Service's name in Kubernetes).
     expose: ["8000", "50051"]
+    networks:
+      default:
+        aliases: [vgiga-pods]
     healthcheck:
       test: ["CMD", "python", "/opt/vgiga/deploy/probe.py", "http://127.0.0.1:8000/healthz"]
       interval: 10s

@@ -1,4 +1,5 @@
-# Envoy in front of the vgiga server replicas (docker-compose `proxy` service).
+# Envoy in front of the vgiga server replicas: the docker-compose `proxy` service, and
+# in Kubernetes `kubectl apply -k deploy/envoy` (kustomization.yaml beside this file).
 #
 # Why a proxy: compose DNS and a Kubernetes Service balance per *connection*; a gRPC
 # client keeps one HTTP/2 connection, so without this every request of a client would
@@ -6,19 +7,21 @@
 # connection and picks an upstream replica per *request* (round robin) over its own
 # HTTP/2 connections to every replica.
 #
-# Replicas: `server` resolves, through the compose DNS, to one address per replica
-# (`docker compose up --scale server=N`). The DNS clusters (STRICT_DNS in older Envoy
-# configs: one upstream host per address) re-resolve it every 5 s, so replicas added or
-# removed by --scale join or leave the rotation. Active health checks route only to
+# Replicas: `vgiga-pods` resolves to one address per replica: in compose it is the
+# server service's network alias (`docker compose up --scale server=N`), in Kubernetes
+# the headless Service (deploy/k8s/service.yaml, every ready pod). The DNS clusters
+# (STRICT_DNS in older Envoy configs: one upstream host per address) re-resolve it every
+# 5 s, so replicas added or removed join or leave the rotation. Active health checks route only to
 # replicas whose model is loaded (REST /readyz, the gRPC health service).
 #
 # Detection is idempotent (same request, same seed, same answer), so requests that did
 # not reach a replica or were refused by a draining one are retried on another replica
 # (a gRPC server that is shutting down cancels calls that arrive after it stopped taking
 # work: CANCELLED is retried too).
+# Admin (stats, /clusters) on the loopback only: it can also stop Envoy.
 admin:
   address:
-    socket_address: {address: 0.0.0.0, port_value: 9901}
+    socket_address: {address: 127.0.0.1, port_value: 9901}
 
 static_resources:
   listeners:
@@ -110,7 +113,7 @@ static_resources:
           - lb_endpoints:
               - endpoint:
                   address:
-                    socket_address: {address: server, port_value: 8000}
+                    socket_address: {address: vgiga-pods, port_value: 8000}
       health_checks:
         - timeout: 2s
           interval: 3s
@@ -137,7 +140,7 @@ static_resources:
           - lb_endpoints:
               - endpoint:
                   address:
-                    socket_address: {address: server, port_value: 50051}
+                    socket_address: {address: vgiga-pods, port_value: 50051}
       health_checks:
         - timeout: 2s
           interval: 3s

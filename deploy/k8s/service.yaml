@@ -1,8 +1,10 @@
 # vgiga: one ClusterIP Service with both ports, for in-cluster REST clients and for a
 # gateway or service mesh that balances gRPC per request (appProtocol tells it HTTP/2).
-# vgiga-grpc: headless, so gRPC clients that do their own balancing get every ready pod
-# from DNS:  grpc.insecure_channel("dns:///vgiga-grpc:50051",
-#            options=[("grpc.lb_policy_name", "round_robin")])
+# vgiga-pods: headless, so that DNS gives every ready pod: what the in-cluster Envoy
+# (deploy/envoy, `kubectl apply -k deploy/envoy`) balances over per request, and what
+# gRPC clients that balance themselves use:
+#   grpc.insecure_channel("dns:///vgiga-pods:50051",
+#                         options=[("grpc.lb_policy_name", "round_robin")])
 apiVersion: v1
 kind: Service
 metadata:
@@ -29,7 +31,7 @@ spec:
 apiVersion: v1
 kind: Service
 metadata:
-  name: vgiga-grpc
+  name: vgiga-pods
   labels:
     app.kubernetes.io/name: vgiga
     app.kubernetes.io/component: server
@@ -39,6 +41,10 @@ spec:
     app.kubernetes.io/name: vgiga
     app.kubernetes.io/component: server
   ports:
+    - name: http
+      port: 8000
+      targetPort: http
+      protocol: TCP
     - name: grpc
       port: 50051
       targetPort: grpc

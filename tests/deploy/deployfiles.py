@@ -155,6 +155,16 @@ def build_context(dockerfile_name: str) -> list[str]:
     return sorted(p for p in listed if p and (REPO / p).is_file() and in_context(p, rules))
 
 
+def envoy_upstream_host() -> str:
+    """The DNS name the Envoy clusters resolve to find the server replicas."""
+    cfg = yaml.safe_load(ENVOY_FILE.read_text())
+    hosts = {ep["endpoint"]["address"]["socket_address"]["address"]
+             for c in cfg["static_resources"]["clusters"]
+             for e in c["load_assignment"]["endpoints"] for ep in e["lb_endpoints"]}
+    (host,) = hosts
+    return host
+
+
 def k8s_documents() -> list[tuple[Path, dict[str, Any]]]:
     """Every Kubernetes object under deploy/k8s/ that kustomization.yaml lists."""
     kust = yaml.safe_load((K8S / "kustomization.yaml").read_text())

@@ -210,7 +210,11 @@ def test_envoy_balances_compose_replicas_per_request(compose: dict[str, Any]) ->
         assert cluster["lb_policy"] == "ROUND_ROBIN"
         (ep,) = cluster["load_assignment"]["endpoints"][0]["lb_endpoints"]
         addr = ep["endpoint"]["address"]["socket_address"]
-        assert addr["address"] in compose["services"]  # the compose DNS name of the replicas
+        assert addr["address"] in compose["services"]["server"]["networks"]["default"][
+            "aliases"]  # the compose DNS name of the replicas
+        headless = k8s_object("Service", addr["address"])  # ... and the pods' in Kubernetes
+        assert headless["spec"]["clusterIP"] == "None"
+        assert {p["port"] for p in headless["spec"]["ports"]} >= {PORTS[kind]}
         assert addr["port_value"] == PORTS[kind]
     opts = clusters["vgiga_grpc"]["typed_extension_protocol_options"]
     http2 = opts["envoy.extensions.upstreams.http.v3.HttpProtocolOptions"]["explicit_http_config"]
@@ -377,6 +381,40 @@ def test_kustomization_sets_the_service_image() -> None:
     assert f"{image['newName']}:{image['newTag']}" == compose["services"]["server"]["image"]
 
 
+def test_k8s_proxy_runs_the_compose_envoy_config(compose: dict[str, Any],
+                                                  tmp_path: Path) -> None:
+    """deploy/envoy as a kustomization: the same envoy.yaml, the same image, its ports."""
+    kust = yaml.safe_load((ENVOY_FILE.parent / "kustomization.yaml").read_text())
+    (gen,) = kust["configMapGenerator"]
+    assert gen["files"] == [ENVOY_FILE.name]
+    docs = [d for name in kust["resources"]
+            for d in yaml.safe_load_all((ENVOY_FILE.parent / name).read_text()) if d]
+    for doc in docs:
+        kubernetes_validate.validate(doc, K8S_VERSION, strict=True)
+    dep = next(d for d in docs if d["kind"] == "Deployment")
+    svc = next(d for d in docs if d["kind"] == "Service")
+    pod = dep["spec"]["template"]
+    (ctr,) = pod["spec"]["containers"]
+    assert ctr["image"] == compose["services"]["proxy"]["image"]
+    (vol,) = pod["spec"]["volumes"]
+    assert vol["configMap"]["name"] == gen["name"]
+    (mount,) = ctr["volumeMounts"]
+    config_arg = ctr["args"][ctr["args"].index("-c") + 1]
+    assert mount["name"] == vol["name"] and config_arg == f"{mount['mountPath']}/envoy.yaml"
+    argv = [str(envoy_binary()), *ctr["args"], "--mode", "validate", "--disable-hot-restart"]
+    argv[argv.index("-c") + 1] = str(ENVOY_FILE)
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=60, check=False)
+    assert done.returncode == 0, done.stdout + done.stderr
+    cfg = yaml.safe_load(ENVOY_FILE.read_text())
+    listeners = {ls["address"]["socket_address"]["port_value"]
+                 for ls in cfg["static_resources"]["listeners"]}
+    assert {p["containerPort"] for p in ctr["ports"]} == listeners
+    names = {p["name"] for p in ctr["ports"]}
+    assert all(p["targetPort"] in names for p in svc["spec"]["ports"])
+    assert svc["spec"]["selector"].items() <= pod["metadata"]["labels"].items()
+    assert not svc["spec"]["selector"].items() <= _pod()["metadata"]["labels"].items()
+
+
 def test_k8s_validation_is_strict() -> None:
     dep = copy.deepcopy(k8s_object("Deployment", "vgiga-server"))
     dep["spec"]["template"]["spec"]["containers"][0]["readinesProbe"] = {}
@@ -435,12 +473,12 @@ def test_k8s_services_hpa_pdb_point_at_the_pods() -> None:
     labels = _pod()["metadata"]["labels"]
     ports = {p["name"] for p in _pod()["spec"]["containers"][0]["ports"]}
     services = [d for _, d in k8s_documents() if d["kind"] == "Service"]
-    assert {s["metadata"]["name"] for s in services} == {"vgiga", "vgiga-grpc"}
+    assert {s["metadata"]["name"] for s in services} == {"vgiga", "vgiga-pods"}
     for svc in services:
         assert svc["spec"]["selector"].items() <= labels.items()
         for port in svc["spec"]["ports"]:
             assert port["targetPort"] in ports and port["port"] == PORTS[port["targetPort"]]
-    headless = k8s_object("Service", "vgiga-grpc")
+    headless = k8s_object("Service", "vgiga-pods")
     assert headless["spec"]["clusterIP"] == "None"
     hpa = k8s_object("HorizontalPodAutoscaler", "vgiga-server")
     assert hpa["spec"]["scaleTargetRef"] == {"apiVersion": "apps/v1", "kind": "Deployment",
