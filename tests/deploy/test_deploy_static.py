@@ -150,10 +150,12 @@ def test_compose_evaluation_command(compose: dict[str, Any]) -> None:
     for flag in _flags(wait):
         assert flag in probe_help
     assert wait[-1] == f"http://proxy:{PORTS['http']}/readyz"
+    assert "proxy" in compose["services"]
     assert cmd[:2] == ["vgiga", "evaluate"]
     help_text = _help(_local(cmd[:2]))
     for flag in _flags(cmd):
         assert flag in help_text, f"`vgiga evaluate` has no {flag}"
+    assert "--grpc" in cmd and cmd[cmd.index("--server") + 1] == f"proxy:{PORTS['grpc']}"
     out = cmd[cmd.index("--out") + 1]
     reports = [v for v in ev["volumes"] if out.startswith(v["target"] + "/")]
     assert reports and not reports[0].get("read_only")
