@@ -58,7 +58,7 @@ class DiversityConfig(RunSettings):
 
     scenes: int = 5
     scene_seed: int = 1000
-    gt_points: int = 120
+    gt_points: int = 240
     max_grasps: int = 64
     temperatures: list[float] = field(default_factory=lambda: [0.0, 0.5, 1.0, 1.5, 2.0])
     top_k: int = 5

@@ -63,7 +63,7 @@ def add_diversity_arguments(p: argparse.ArgumentParser) -> None:
                    help="drop grasps below this predicted quality; unset = the server's default")
     p.add_argument("--scenes", type=int, default=5, help="test scenes")
     p.add_argument("--scene-seed", type=int, default=1000, help="seed of the test scenes")
-    p.add_argument("--gt-points", type=int, default=120,
+    p.add_argument("--gt-points", type=int, default=240,
                    help="grasp points sampled per scene for the ground truth (x 6 yaws)")
     p.add_argument("--max-grasps", type=int, default=64, help="grasps requested per scene")
     p.add_argument("--top-k", type=int, default=5, help="k of precision@k")
