@@ -21,6 +21,7 @@ Frames and units: world frame of `vgiga_proto.grid` (metres, quaternions x, y, z
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import sys
@@ -170,9 +171,13 @@ def _aggregate(per_scene: list[dict[str, Any]]) -> dict[str, Any]:
     return agg
 
 
-def _load_or_make_gt(cfg: DiversityConfig, out: Path, index: int, seed: int,
+def _load_or_make_gt(cfg: DiversityConfig, out: Path, index: int, seed: int, object_set: str,
                      scene: datagen.PreparedScene) -> GroundTruth:
-    path = out / "gt" / f"{cfg.scene}-{seed}-{cfg.gt_points}.npz"
+    """The scene's ground truth from out/gt/ if an earlier run made it, else made now. The
+    file name holds everything the scene and its sampling depend on."""
+    key = hashlib.sha256(json.dumps(
+        [cfg.scene, object_set, cfg.num_objects, seed, cfg.gt_points]).encode()).hexdigest()
+    path = out / "gt" / f"{cfg.scene}-{seed}-{cfg.gt_points}-{key[:12]}.npz"
     if path.exists():
         with np.load(path) as z:
             return GroundTruth(z["positions"], z["quats"], int(z["points_tried"]))
@@ -190,7 +195,7 @@ def run_diversity(config: DiversityConfig | dict[str, Any]) -> dict[str, Any]:
     cfg = config if isinstance(config, DiversityConfig) else DiversityConfig.from_dict(config)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    check_scenes(cfg)
+    object_set = check_scenes(cfg)
     models = resolve_models(cfg)
     temps = [cfg.temperature, *[t for t in cfg.temperatures if t != cfg.temperature]]
     options = {k: getattr(cfg, k) for k in ("num_samples", "min_quality")
@@ -207,7 +212,7 @@ def run_diversity(config: DiversityConfig | dict[str, Any]) -> dict[str, Any]:
             spec = generate_scene(world, cfg.scene, cfg.num_objects, seed, cfg.object_set)
             scene = datagen.prepare_scene(world)
             try:
-                gt = _load_or_make_gt(cfg, out, index, seed, scene)
+                gt = _load_or_make_gt(cfg, out, index, seed, object_set, scene)
                 gt_total += len(gt.positions)
                 world.restore_state(scene.state_id)
                 volumes, _ = tsdf.observe(world.client, [side], noise=cfg.noise, intr=intr,
