@@ -263,20 +263,21 @@ def retry_call(fn: Callable[[], Any], *, initial_s: float, max_s: float, budget_
                retryable: tuple[type[BaseException], ...],
                on_retry: Callable[[BaseException, float], None] | None = None,
                sleep: Callable[[float], None] = time.sleep) -> Any:
-    """Call `fn`; on a `retryable` error wait initial_s, 2 initial_s, ... (capped at max_s)
-    and try again until `budget_s` seconds have gone, then re-raise the last error."""
+    """Call `fn`; on a `retryable` error wait initial_s, 2 initial_s, ... (capped at max_s,
+    or longer if the server asked for it with Retry-After) and try again until `budget_s`
+    seconds have gone, then re-raise the last error."""
     start = time.monotonic()
     delay = initial_s
     while True:
         try:
             return fn()
         except retryable as exc:
-            elapsed = time.monotonic() - start
-            if elapsed + delay > budget_s:
+            wait = max(delay, getattr(exc, "retry_after", None) or 0.0)
+            if time.monotonic() - start + wait > budget_s:
                 raise
             if on_retry is not None:
-                on_retry(exc, delay)
-            sleep(delay)
+                on_retry(exc, wait)
+            sleep(wait)
             delay = min(max_s, delay * 2)
 
 

@@ -104,6 +104,18 @@ def test_retry_backs_off_exponentially_within_its_budget():
                                retryable=evaluate.RETRYABLE, sleep=waits.append) == "ok"
     assert waits == [0.5, 1.0, 1.0]  # doubled, then capped
 
+    def busy() -> str:
+        calls.append(time.monotonic())
+        if len(calls) < 3:
+            raise errors.Unavailable("overloaded", retry_after=3.0)
+        return "ok"
+
+    waits.clear()
+    calls.clear()
+    assert evaluate.retry_call(busy, initial_s=0.5, max_s=1.0, budget_s=10.0,
+                               retryable=evaluate.RETRYABLE, sleep=waits.append) == "ok"
+    assert waits == [3.0, 3.0]  # the server's Retry-After wins over a shorter backoff
+
     def down() -> None:
         raise errors.ConnectionFailed("refused")
 
