@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 
 def _add_server_arguments(p: argparse.ArgumentParser) -> None:
@@ -81,6 +83,26 @@ def _common(args: argparse.Namespace) -> dict:
     return d
 
 
+def _main(make_config: Callable[[], Any], run: Callable[[Any], Any],
+          describe: Callable[[Any], str], outputs: str) -> int:
+    """Config errors exit 2, a run that cannot finish exits 1 (its message says why)."""
+    from vgiga_sim.evaluate import EvaluationError
+
+    try:
+        cfg = make_config()
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        result = run(cfg)
+    except (EvaluationError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print(describe(result))
+    print(f"results in {cfg.out} ({outputs})")
+    return 0
+
+
 def evaluate_command(args: argparse.Namespace) -> int:
     from vgiga_sim import evaluate
 
@@ -88,46 +110,26 @@ def evaluate_command(args: argparse.Namespace) -> int:
         print("error: --server is required (or --report-only to rebuild the report)",
               file=sys.stderr)
         return 2
-    try:
-        cfg = evaluate.EvalConfig.from_dict({
+    merge = [Path(d) for d in args.merge]
+    return _main(
+        lambda: evaluate.EvalConfig.from_dict({
             **_common(args), "rounds": args.rounds, "seeds": args.seeds,
             "workers": args.workers, "figure_steps": args.figure_steps,
-            "ray_address": args.ray})
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    try:
-        merge = [Path(d) for d in args.merge]
-        summary = (evaluate.rebuild_report(cfg, merge) if args.report_only
-                   else evaluate.run_evaluation(cfg, merge))
-    except (evaluate.EvaluationError, FileNotFoundError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    print(evaluate.format_summary(summary))
-    print(f"results in {args.out} (summary.json, table.md, report.md)")
-    return 0
+            "ray_address": args.ray}),
+        lambda cfg: (evaluate.rebuild_report(cfg, merge) if args.report_only
+                     else evaluate.run_evaluation(cfg, merge)),
+        evaluate.format_summary, "summary.json, table.md, report.md")
 
 
 def diversity_command(args: argparse.Namespace) -> int:
-    from vgiga_sim import diversity, evaluate
+    from vgiga_sim import diversity
 
     if args.server is None:
         print("error: --server is required", file=sys.stderr)
         return 2
-
-    try:
-        cfg = diversity.DiversityConfig.from_dict({
+    return _main(
+        lambda: diversity.DiversityConfig.from_dict({
             **_common(args), "scenes": args.scenes, "scene_seed": args.scene_seed,
             "gt_points": args.gt_points, "top_k": args.top_k,
-            "temperatures": args.temperatures})
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    try:
-        result = diversity.run_diversity(cfg)
-    except evaluate.EvaluationError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    print(diversity.format_diversity(result))
-    print(f"results in {args.out} (diversity.json, report.md)")
-    return 0
+            "temperatures": args.temperatures}),
+        diversity.run_diversity, diversity.format_diversity, "diversity.json, report.md")
