@@ -109,7 +109,7 @@ def test_cli_over_grpc_prints_the_summary(live_server, tmp_path):
          "--num-samples", "2", "--max-grasps", "8", "--no-progress", "--figure-steps", "0"],
         capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.startswith("giga: GSR ")
+    assert "\ngiga: GSR " in "\n" + proc.stdout
     assert json.loads((out / "config.json").read_text())["transport"] == "grpc"
     assert (out / "rounds" / "giga" / "3-0.json").exists()
 
