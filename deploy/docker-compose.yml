@@ -57,7 +57,8 @@ services:
 
   proxy:
     image: envoyproxy/envoy:v1.40.0
-    command: ["envoy", "-c", "/etc/envoy/envoy.yaml", "--log-level", "warn"]
+    # No hot restart: a restarted container is a new Envoy (and needs no shared memory).
+    command: ["envoy", "-c", "/etc/envoy/envoy.yaml", "--disable-hot-restart", "--log-level", "warn"]
     volumes:
       - type: bind
         source: ./envoy/envoy.yaml

@@ -36,7 +36,9 @@ spec:
           image: envoyproxy/envoy:v1.40.0
           command: ["envoy"]
           # Worker threads: the default is one per core of the node, not of the request.
-          args: ["-c", "/etc/envoy/envoy.yaml", "--concurrency", "2", "--log-level", "warn"]
+          # No hot restart: Kubernetes replaces pods (and no shared memory is needed).
+          args: ["-c", "/etc/envoy/envoy.yaml", "--concurrency", "2", "--disable-hot-restart",
+                 "--log-level", "warn"]
           ports:
             - name: http
               containerPort: 8000

@@ -230,7 +230,8 @@ def test_compose_envoy_command_runs_with_envoy(compose: dict[str, Any]) -> None:
     assert cmd[0] == "envoy"
     argv = [str(envoy_binary()), *cmd[1:]]
     argv[argv.index("-c") + 1] = str(ENVOY_FILE)
-    done = subprocess.run([*argv, "--mode", "validate", "--disable-hot-restart"],
+    assert "--disable-hot-restart" in argv  # several Envoys on one host (as in the tests)
+    done = subprocess.run([*argv, "--mode", "validate"],
                           capture_output=True, text=True, timeout=60, check=False)
     assert done.returncode == 0, done.stdout + done.stderr
     image = compose["services"]["proxy"]["image"]
@@ -403,7 +404,7 @@ def test_k8s_proxy_runs_the_compose_envoy_config(compose: dict[str, Any],
     (mount,) = ctr["volumeMounts"]
     config_arg = ctr["args"][ctr["args"].index("-c") + 1]
     assert mount["name"] == vol["name"] and config_arg == f"{mount['mountPath']}/envoy.yaml"
-    argv = [str(envoy_binary()), *ctr["args"], "--mode", "validate", "--disable-hot-restart"]
+    argv = [str(envoy_binary()), *ctr["args"], "--mode", "validate"]
     argv[argv.index("-c") + 1] = str(ENVOY_FILE)
     done = subprocess.run(argv, capture_output=True, text=True, timeout=60, check=False)
     assert done.returncode == 0, done.stdout + done.stderr
