@@ -37,6 +37,7 @@ from vgiga_client import Client
 from vgiga_sim import camera, datagen, metrics, report, tsdf
 from vgiga_sim.evaluate import (
     RETRYABLE,
+    EvaluationError,
     ModelRef,
     RunSettings,
     atomic_write,
@@ -96,7 +97,10 @@ def ground_truth(scene: datagen.PreparedScene, rng: np.random.Generator, points:
     volumes, _ = tsdf.observe(scene.world.client, views, resolutions=(tsdf.CLOUD_RESOLUTION,),
                               intr=intr)
     cloud = volumes[0].get_cloud()
-    positions, base_quats = datagen.sample_grasp_points(cloud, rng, points)
+    try:
+        positions, base_quats = datagen.sample_grasp_points(cloud, rng, points)
+    except ValueError:  # nothing graspable in view: a scene without ground truth
+        return GroundTruth(np.zeros((0, 3)), np.zeros((0, 4)), 0)
     pos, quats = [], []
     for p, q in zip(positions, base_quats, strict=True):
         sweep = datagen.label_grasp_point(scene, p, q)
@@ -136,6 +140,7 @@ def measure(cfg: DiversityConfig, gt: GroundTruth, g: dict[str, np.ndarray],
     n = len(g["positions"])
     k = min(cfg.top_k, n)
     m: dict[str, Any] = {
+        "gt": len(gt.positions),
         "returned": n,
         "coverage": metrics.coverage(gt.positions, gt.quats, g["positions"], g["quats"],
                                      cfg.cover_dist, cfg.cover_angle_deg),
@@ -164,10 +169,15 @@ def _mean_curve(curves: list[dict[str, list[float]]]) -> dict[str, list[float]]:
 
 
 def _aggregate(per_scene: list[dict[str, Any]]) -> dict[str, Any]:
-    keys = ("returned", "coverage", "precision", "distinct", "spread_deg")
-    agg = {k: float(np.mean([m[k] for m in per_scene])) for k in keys}
+    """Means over scenes; coverage (and the curve) only over the scenes that have ground
+    truth to cover, since a scene without any says nothing about coverage."""
+    keys = ("returned", "precision", "distinct", "spread_deg")
+    agg: dict[str, Any] = {k: float(np.mean([m[k] for m in per_scene])) for k in keys}
+    covered = [m for m in per_scene if m["gt"] > 0]
+    agg["coverage"] = float(np.mean([m["coverage"] for m in covered])) if covered else 0.0
+    agg["coverage_scenes"] = len(covered)
     if all("curve" in m for m in per_scene):
-        agg["curve"] = _mean_curve([m["curve"] for m in per_scene])
+        agg["curve"] = _mean_curve([m["curve"] for m in covered or per_scene])
     return agg
 
 
@@ -210,6 +220,11 @@ def run_diversity(config: DiversityConfig | dict[str, Any]) -> dict[str, Any]:
         for index in range(cfg.scenes):
             seed = derive_seed(cfg.scene_seed, index, 10)
             spec = generate_scene(world, cfg.scene, cfg.num_objects, seed, cfg.object_set)
+            if not spec.objects:
+                scenes.append({"seed": seed, "objects": 0, "skipped": "no object stayed "
+                               "in the workspace"})
+                bar.update(len(models) * len(temps))
+                continue
             scene = datagen.prepare_scene(world)
             try:
                 gt = _load_or_make_gt(cfg, out, index, seed, object_set, scene)
@@ -236,6 +251,8 @@ def run_diversity(config: DiversityConfig | dict[str, Any]) -> dict[str, Any]:
             finally:
                 scene.release()
     bar.close()
+    if not any("skipped" not in sc for sc in scenes):
+        raise EvaluationError(f"none of the {cfg.scenes} diversity scenes kept an object")
     result: dict[str, Any] = {
         "config": cfg.to_dict(), "scenes": scenes, "gt_total": gt_total,
         "models": {label: {**_aggregate(d["main"]), "per_scene": d["main"]}

@@ -324,7 +324,7 @@ def write_report(out: Path, merge: Sequence[Path] = ()) -> Path:
     if div_path.exists():
         div = json.loads(div_path.read_text())
         parts.append(
-            f"## Diversity\n\n{len(div['scenes'])} test scenes, "
+            f"## Diversity\n\n{sum('skipped' not in sc for sc in div['scenes'])} test scenes, "
             f"{div['gt_total']} ground-truth successful grasps from dense sampling in the "
             f"simulator; coverage at {div['config']['cover_dist']*100:g} cm / "
             f"{div['config']['cover_angle_deg']:g}°, precision = simulated success rate of "
