@@ -285,7 +285,9 @@ class LocalPool:
         while queue or any(w.index is not None for w in self.workers):
             for i, w in enumerate(self.workers):
                 if w.index is None and queue:
-                    if not w.process.is_alive():  # died right after its last result
+                    if not w.process.is_alive():  # died after its last result
+                        self.log(f"worker pid {w.process.pid} died while idle (exit code "
+                                 f"{w.process.exitcode}); starting another")
                         w = self.workers[i] = self._start()
                     w.index = queue.popleft()
                     tries[w.index] = tries.get(w.index, 0) + 1

@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[2]
 G, M = 24, 2000  # grasp points and occupancy samples per scene: small but real
 CONFIG = GenerateConfig("pile", None, master_seed=0, num_scenes=2, grasps_per_scene=G,
                         occ_points=M)
-CLI = ["--grasps-per-scene", str(G), "--occ-points", str(M), "--seed", "0", "--quiet"]
+CLI = ["--grasps-per-scene", str(G), "--occ-points", str(M), "--seed", "0"]
 
 
 def load(root: Path) -> dict[str, tuple[dict[str, np.ndarray], str]]:
@@ -133,8 +133,9 @@ def test_an_existing_dataset_needs_resume_and_the_same_config(one_worker):
         generate(other, one_worker, workers=1, resume=True, progress=False)
 
 
-def run_cli(args: list[str]) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "vgiga.cli", "generate", *args, *CLI],
+def run_cli(args: list[str], quiet: bool = True) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "vgiga.cli", "generate", *args, *CLI]
+                            + (["--quiet"] if quiet else []),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -189,14 +190,17 @@ def test_an_interrupted_run_resumes_to_the_same_dataset(one_worker, resumed):
 
 def test_a_killed_worker_is_reported_and_its_scene_retried(resumed, tmp_path):
     root = tmp_path / "crash"
-    proc = run_cli(["--grasps", str(3 * G), "--workers", "2", "--out", str(root)])
+    proc = run_cli(["--grasps", str(3 * G), "--workers", "2", "--out", str(root)], quiet=False)
     wait_for_scene(root, proc)
     workers = worker_pids(proc.pid)
     assert len(workers) == 2
-    os.kill(workers[0], signal.SIGKILL)
+    # Both: the one that just finished may be idle, the other is surely mid-scene.
+    for pid in workers:
+        os.kill(pid, signal.SIGKILL)
     _, err = proc.communicate(timeout=240)
     assert proc.returncode == 0, err
     assert "died" in err and "retrying" in err
+    assert re.search(r"\d+/72 \[[\d:]+<[\d:]+, +[\d.]+grasp/s", err)  # progress: rate, ETA
     assert_same(load(resumed), load(root))
 
 
@@ -219,6 +223,19 @@ def test_ray_makes_the_same_dataset(one_worker, tmp_path):
     pytest.importorskip("ray")
     generate(CONFIG, tmp_path / "ray", workers=2, ray_address="local", progress=False)
     assert_same(load(one_worker), load(tmp_path / "ray"))
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--scene", "heap"], "unknown scene kind 'heap'; known: packed, pile"),
+    (["--objects", "no/such/set"], "unknown object set 'no/such/set'"),
+    (["--noise", "loud"], "unknown noise 'loud'"),
+    (["--workers", "0"], "--workers must be >= 1"),
+])
+def test_bad_options_get_clear_errors(tmp_path, capsys, args, message):
+    out = tmp_path / "out"
+    assert main(["generate", "--grasps", "4", "--out", str(out), "--quiet", *args]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
 
 
 def test_a_broken_user_mesh_is_named_and_nothing_is_written(box_obj, tmp_path, capsys):
