@@ -247,12 +247,14 @@ def _csv_text(rows: list[dict[str, Any]], header: bool) -> str:
     return buf.getvalue()
 
 
-def load_rounds(out: Path, label: str) -> dict[tuple[int, int], dict[str, Any]]:
-    """Finished rounds of one model: {(seed, round): record}."""
+def load_rounds(out: Path, label: str, cfg: EvalConfig) -> dict[tuple[int, int], dict[str, Any]]:
+    """Finished rounds of one model among cfg's seeds and rounds: {(seed, round): record}
+    (a folder may hold more, from an earlier run with more seeds or rounds)."""
     recs = {}
     for p in sorted((out / "rounds" / label).glob("*.json")):
         rec = json.loads(p.read_text())
-        recs[(rec["seed"], rec["round"])] = rec
+        if rec["seed"] in cfg.seeds and rec["round"] < cfg.rounds:
+            recs[(rec["seed"], rec["round"])] = rec
     return recs
 
 
@@ -700,8 +702,7 @@ def summarize(out: Path, cfg: EvalConfig, models: list[ModelRef]) -> dict[str, A
     """Summary per model from the round files: GSR/DR per seed, mean ± population std."""
     summary: dict[str, Any] = {}
     for model in models:
-        recs = load_rounds(out, model.label)
-        recs = {k: v for k, v in recs.items() if k[0] in cfg.seeds and k[1] < cfg.rounds}
+        recs = load_rounds(out, model.label, cfg)
         per_seed: dict[int, list[metrics.RoundTally]] = {}
         for (seed, _), rec in sorted(recs.items()):
             per_seed.setdefault(seed, []).append(
@@ -736,7 +737,7 @@ def finish(out: Path, cfg: EvalConfig, models: list[ModelRef], merge: Sequence[P
     grasp_lines: list[str] = []
     rows: list[dict[str, Any]] = []
     for model in models:
-        for _, rec in sorted(load_rounds(out, model.label).items()):
+        for _, rec in sorted(load_rounds(out, model.label, cfg).items()):
             grasp_lines += _grasp_lines(rec)
             rows.append(_round_row(rec))
     atomic_write(out / "grasps.jsonl", "".join(line + "\n" for line in grasp_lines))
