@@ -281,6 +281,11 @@ def load_results(folders: Sequence[Path]) -> dict[str, dict[str, Mapping[str, ob
     return results
 
 
+def _snapshot_order(path: Path) -> tuple[int, ...]:
+    """Numeric (seed, round, step) of a snapshot named "<seed>-<round>-<step>.npz"."""
+    return tuple(int(part) for part in path.stem.split("-"))
+
+
 def write_report(out: Path, merge: Sequence[Path] = ()) -> Path:
     """(Re)build `out/report.md` and its PNGs from what is under `out`: summary.json
     (evaluation), diversity.json (diversity run) and figures/ (snapshots). Table I also
@@ -316,7 +321,7 @@ def write_report(out: Path, merge: Sequence[Path] = ()) -> Path:
     folders = sorted((p for p in (out / "figures").glob("*") if p.is_dir()),
                      key=lambda p: (order.index(p.name) if p.name in order else len(order),
                                     p.name))
-    snapshots = {p.name: sorted(p.glob("*.npz")) for p in folders}
+    snapshots = {p.name: sorted(p.glob("*.npz"), key=_snapshot_order) for p in folders}
     fig = figure_grid(snapshots, out / "grasps.png") if snapshots else None
     if fig is not None:
         parts.append(f"## Returned grasps (Fig. 5 style)\n\n![grasps]({fig.name})\n")
