@@ -43,6 +43,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from contextlib import closing
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -562,7 +563,12 @@ def _results(cfg: EvalConfig, tasks: list[Task]) -> Iterator[dict[str, Any]]:
     try:
         futures = [pool.submit(_worker_run, t) for t in tasks]
         for f in as_completed(futures):
-            yield f.result()
+            try:
+                result = f.result()
+            except BrokenProcessPool as exc:
+                raise EvaluationError(f"a worker process died ({exc}); finished rounds are "
+                                      "kept, rerun the same command to resume") from exc
+            yield result
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 

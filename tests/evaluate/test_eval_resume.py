@@ -2,6 +2,9 @@
 waits for the server to come back and resumes where the first run stopped."""
 
 import json
+import multiprocessing
+import os
+import signal
 import threading
 import time
 from pathlib import Path
@@ -131,3 +134,23 @@ def test_retry_backs_off_exponentially_within_its_budget():
         evaluate.retry_call(bad, initial_s=0.5, max_s=1.0, budget_s=10.0,
                             retryable=evaluate.RETRYABLE, sleep=waits.append)
     assert waits == []  # a bad request is not retried
+
+
+def test_a_dead_worker_ends_the_run_cleanly_and_keeps_rounds(live_server, tmp_path):
+    out = tmp_path / "run"
+    cfg = eval_config(live_server.url, out, rounds=4, workers=2, figure_steps=0)
+    thread, result = _run_in_thread(cfg)
+    first = out / "rounds" / "vgiga"
+    end = time.monotonic() + 120
+    while not (first.exists() and any(first.glob("*.json"))):
+        assert thread.is_alive() and time.monotonic() < end
+        time.sleep(0.02)
+    workers = multiprocessing.active_children()
+    assert workers, "no worker process to kill"
+    os.kill(workers[0].pid, signal.SIGKILL)
+    thread.join(120)
+    assert isinstance(result.get("error"), evaluate.EvaluationError), result
+    assert "a worker process died" in str(result["error"])
+    kept = list(first.glob("*.json"))
+    assert kept and all(json.loads(p.read_text())["attempts"] >= 0 for p in kept)
+    assert json.loads((out / "summary.json").read_text())["vgiga"]["rounds"] == len(kept)
