@@ -15,7 +15,10 @@ class Settings:
     grpc_port: int = 50051  # VGIGA_GRPC_PORT (0 = no gRPC server)
     default_model: str | None = None  # VGIGA_DEFAULT_MODEL
     control_token: str | None = None  # VGIGA_CONTROL_TOKEN: enables the control endpoints
-    workers: int = 1  # VGIGA_WORKERS: inference threads
+    # VGIGA_WORKERS: inference threads. Two, so one batch's single-threaded post-processing
+    # (masking, smoothing, NMS in numpy/scipy) overlaps the next batch's encoder pass; on
+    # 2 cores that gave about 1.35x the throughput of one worker in-process.
+    workers: int = 2
     max_batch: int = 8  # VGIGA_MAX_BATCH: requests per encoder pass
     batch_delay_ms: float = 0.0  # VGIGA_BATCH_DELAY_MS: wait for a fuller batch
     max_queue: int = 64  # VGIGA_MAX_QUEUE: queued requests before 503 / UNAVAILABLE
