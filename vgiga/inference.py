@@ -108,7 +108,9 @@ def postprocess(
     vol[index[:, 0], index[:, 1], index[:, 2]] = best
     smooth = _smooth(vol, mask, cfg.smoothing_sigma)
     smooth[smooth < params.min_quality] = 0.0
+    # a centre whose own samples were all dropped is no peak, whatever its neighbours
     peaks = (ndimage.maximum_filter(smooth, size=cfg.nms_window) == smooth) & (smooth > 0)
+    peaks &= vol > 0
     keep_rows = np.flatnonzero(peaks[index[:, 0], index[:, 1], index[:, 2]])
     dedup_rad = np.deg2rad(cfg.dedup_angle_deg)
     out: list[tuple[float, int, int]] = []

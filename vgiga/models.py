@@ -27,8 +27,10 @@ from vgiga.networks import LocalDecoder, TriPlaneEncoder, sample_planes
 from vgiga.rotations import rotation_loss, symmetric_rotation_features
 from vgiga_proto import grid
 
+GRASP_KEYS = ("pos", "label", "rotations", "width", "yaw_rotations", "yaw_success",
+              "yaw_width")
 LOGVAR_RANGE = (-10.0, 6.0)  # keeps exp(logvar) finite early in training
-CENTRE_CHUNK = 512  # centres per block of the factored sampling (cache-sized activations)
+CHUNK_ROWS = 16384  # samples per block of the factored sampling (L2-sized activations)
 
 
 class UnknownModelError(KeyError):
@@ -152,13 +154,29 @@ class GraspModel(nn.Module):
         """Occupancy logits (B, M) at normalised points (B, M, 3)."""
         return self.occ_decoder(points, sample_planes(planes, points)).squeeze(-1)
 
-    def _common(self, batch: dict[str, torch.Tensor]):
+    def _rows(self, batch: dict[str, torch.Tensor], with_occ: bool = True):
+        """Encode the batch and flatten its grasps to rows: (per-grasp tensors (R, ...),
+        plane features (R, F), occupancy loss of each row's item (R,) or None).
+
+        An item holds one grasp (`pos` (B, 3)) or G grasps of one scene (`pos` (B, G, 3),
+        every per-grasp tensor with the same extra dim), so that one encoder pass serves G
+        grasps; the occupancy loss of an item is repeated over its G rows, so the mean over
+        rows weighs it as with one grasp per item."""
         planes = self.encode(batch["tsdf"])
-        pos = batch["pos"]
-        feats = sample_planes(planes, pos.unsqueeze(1)).squeeze(1)
-        occ = occupancy_bce(self.occupancy_logits(planes, batch["occ_points"]),
-                            batch["occ_labels"])
-        return planes, pos, feats, occ
+        grouped = batch["pos"].dim() == 3
+        g = batch["pos"].shape[1] if grouped else 1
+        rows = {}
+        for key in GRASP_KEYS:
+            if key in batch:
+                v = batch[key] if grouped else batch[key].unsqueeze(1)
+                rows[key] = v.reshape(-1, *v.shape[2:])
+        pos = batch["pos"] if grouped else batch["pos"].unsqueeze(1)
+        feats = sample_planes(planes, pos).reshape(-1, self.feat_dim)
+        occ = None
+        if with_occ:
+            occ = occupancy_bce(self.occupancy_logits(planes, batch["occ_points"]),
+                                batch["occ_labels"]).repeat_interleave(g)
+        return rows, feats, occ
 
     def loss(self, batch: dict[str, torch.Tensor], gen: torch.Generator | None) -> LossOutput:
         raise NotImplementedError
@@ -216,15 +234,15 @@ class Giga(GraspModel):
         return q, r, w
 
     def loss(self, batch, gen):
-        _, pos, feats, occ = self._common(batch)
-        q_logit, rot, width = self._heads(pos, feats)
-        y = batch["label"].float()
+        b, feats, occ = self._rows(batch)
+        q_logit, rot, width = self._heads(b["pos"], feats)
+        y = b["label"].float()
         l_qual = F.binary_cross_entropy_with_logits(q_logit, y, reduction="none")
-        l_rot = rotation_loss(rot, batch["rotations"])
+        l_rot = rotation_loss(rot, b["rotations"])
         grasp = l_rot
         terms = {}
         if width is not None:
-            l_width = width_sq_error(width, batch["width"])
+            l_width = width_sq_error(width, b["width"])
             grasp = grasp + self.cfg.width_weight * l_width
             terms["loss_width"] = _item((y * l_width).sum() / y.sum().clamp(min=1))
         loss = (l_qual + y * grasp + self.cfg.occ_weight * occ).mean()
@@ -235,10 +253,9 @@ class Giga(GraspModel):
                           y.unsqueeze(1))
 
     def eval_quality(self, batch, gen):
-        planes = self.encode(batch["tsdf"])
-        feats = sample_planes(planes, batch["pos"].unsqueeze(1)).squeeze(1)
-        q = torch.sigmoid(self.qual_decoder(batch["pos"], feats).squeeze(-1))
-        return q.unsqueeze(1), batch["label"].float().unsqueeze(1)
+        b, feats, _ = self._rows(batch, with_occ=False)
+        q = torch.sigmoid(self.qual_decoder(b["pos"], feats).squeeze(-1))
+        return q.unsqueeze(1), b["label"].float().unsqueeze(1)
 
     def sample_grasps(self, points, feats, num_samples, temperature, gen, factored=True):
         q, r, w = self._heads(points, feats)
@@ -285,12 +302,13 @@ class _LatentGrasp(GraspModel):
         out = torch.empty(n, num_samples, self.out_dim, dtype=feats.dtype, device=feats.device)
         # Centre chunks keep each block's activations in the L2 cache; the noise is drawn
         # once above, so the result does not depend on the chunk size.
-        for a in range(0, n, CENTRE_CHUNK):
-            p, c = points[a : a + CENTRE_CHUNK], feats[a : a + CENTRE_CHUNK]
+        chunk = max(64, CHUNK_ROWS // num_samples)
+        for a in range(0, n, chunk):
+            p, c = points[a : a + chunk], feats[a : a + chunk]
             mu, logvar = self._sampling_stats(p, c)
             z = torch.addcmul(mu.unsqueeze(1), (temperature * torch.exp(0.5 * logvar)
-                                                ).unsqueeze(1), eps[a : a + CENTRE_CHUNK])
-            out[a : a + CENTRE_CHUNK] = self.grasp_decoder.run_projected(
+                                                ).unsqueeze(1), eps[a : a + chunk])
+            out[a : a + chunk] = self.grasp_decoder.run_projected(
                 self.grasp_decoder.project(p, c), z)
         q, r, w = self._split_out(out)
         return GraspSamples(torch.sigmoid(q), r, w)
@@ -337,17 +355,17 @@ class VGiga(_LatentGrasp):
         return mu, logvar, self._decode(pos, feats, z)
 
     def loss(self, batch, gen):
-        _, pos, feats, occ = self._common(batch)
+        b, feats, occ = self._rows(batch)
         s = self.cfg.train_samples
-        mu, logvar, (q_logit, rot, width) = self._forward_samples(pos, feats, s, gen)
-        y = batch["label"].float()
+        mu, logvar, (q_logit, rot, width) = self._forward_samples(b["pos"], feats, s, gen)
+        y = b["label"].float()
         l_qual = F.binary_cross_entropy_with_logits(q_logit, y.unsqueeze(1).expand(-1, s),
                                                     reduction="none").mean(1)
-        l_rot = rotation_loss(rot, batch["rotations"].unsqueeze(1)).mean(1)
+        l_rot = rotation_loss(rot, b["rotations"].unsqueeze(1)).mean(1)
         grasp = l_rot
         terms = {}
         if width is not None:
-            l_width = width_sq_error(width, batch["width"].unsqueeze(1)).mean(1)
+            l_width = width_sq_error(width, b["width"].unsqueeze(1)).mean(1)
             grasp = grasp + self.cfg.width_weight * l_width
             terms["loss_width"] = _item((y * l_width).sum() / y.sum().clamp(min=1))
         kl = kl_standard(mu, logvar)
@@ -359,12 +377,10 @@ class VGiga(_LatentGrasp):
                           y.unsqueeze(1).expand(-1, s))
 
     def eval_quality(self, batch, gen):
-        planes = self.encode(batch["tsdf"])
-        pos = batch["pos"]
-        feats = sample_planes(planes, pos.unsqueeze(1)).squeeze(1)
+        b, feats, _ = self._rows(batch, with_occ=False)
         s = self.cfg.train_samples
-        _, _, (q_logit, _, _) = self._forward_samples(pos, feats, s, gen)
-        return torch.sigmoid(q_logit), batch["label"].float().unsqueeze(1).expand(-1, s)
+        _, _, (q_logit, _, _) = self._forward_samples(b["pos"], feats, s, gen)
+        return torch.sigmoid(q_logit), b["label"].float().unsqueeze(1).expand(-1, s)
 
 
 @register
@@ -408,9 +424,10 @@ class VGigaCvae(_LatentGrasp):
         return _split_stats(self.prior_encoder(points, feats))
 
     def loss(self, batch, gen):
-        _, pos, feats, occ = self._common(batch)
-        yaw_rot = batch["yaw_rotations"]  # (B, K, 2, 4)
-        success = batch["yaw_success"].float()  # (B, K)
+        b, feats, occ = self._rows(batch)
+        pos = b["pos"]
+        yaw_rot = b["yaw_rotations"]  # (R, K, 2, 4)
+        success = b["yaw_success"].float()  # (R, K)
         k = yaw_rot.shape[1]
         p_k = pos.unsqueeze(1).expand(-1, k, -1)
         c_k = feats.unsqueeze(1).expand(-1, k, -1)
@@ -425,7 +442,7 @@ class VGigaCvae(_LatentGrasp):
         loss_b = l_qual + l_rot + self.cfg.occ_weight * occ
         terms = {}
         if width is not None:
-            l_width = width_sq_error(width, batch["yaw_width"])
+            l_width = width_sq_error(width, b["yaw_width"])
             n_pos = success.sum().clamp(min=1)
             loss_b = loss_b + self.cfg.width_weight * (success * l_width).sum(1) / k
             terms["loss_width"] = _item((success * l_width).sum() / n_pos)
@@ -442,8 +459,7 @@ class VGigaCvae(_LatentGrasp):
 
     def eval_quality(self, batch, gen):
         """Point-level: the best of n prior samples vs 'some yaw succeeded' (the label)."""
-        planes = self.encode(batch["tsdf"])
-        pos = batch["pos"]
-        feats = sample_planes(planes, pos.unsqueeze(1)).squeeze(1)
-        out = self.sample_grasps(pos, feats, self.cfg.train_samples, 1.0, gen, factored=False)
-        return out.quality.max(dim=1, keepdim=True).values, batch["label"].float().unsqueeze(1)
+        b, feats, _ = self._rows(batch, with_occ=False)
+        out = self.sample_grasps(b["pos"], feats, self.cfg.train_samples, 1.0, gen,
+                                 factored=False)
+        return out.quality.max(dim=1, keepdim=True).values, b["label"].float().unsqueeze(1)

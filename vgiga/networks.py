@@ -151,7 +151,10 @@ class LocalDecoder(nn.Module):
 
     def project(self, p: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
         """Latent-independent terms (N, n_blocks, hidden): block 0 also holds Linear(p)."""
-        proj = torch.stack([fc(c) for fc in self.fc_c], dim=1)
+        # one (N, F) x (F, K * H) matmul instead of K thin ones
+        w = torch.cat([fc.weight for fc in self.fc_c], dim=0)
+        b = torch.cat([fc.bias for fc in self.fc_c], dim=0)
+        proj = torch.addmm(b, c, w.t()).view(c.shape[0], len(self.fc_c), -1)
         proj[:, 0] += self.fc_p(p)
         return proj
 

@@ -187,6 +187,10 @@ def test_postprocess_nms_threshold_dedup_and_ranking():
     width[1, 0] = 0.075 / 0.3
     out = postprocess(index, quality, rot, width, mask, p, cfg)
     assert (1, 0) not in [(r, s) for _, r, s in out] and out[0][1:] == (0, 0)
+    width[1, :] = 0.075 / 0.3  # every sample of centre 1 dropped: no peak, no NaN there
+    out = postprocess(index, quality, rot, width, mask,
+                      DetectParams(min_quality=0.0), InferenceConfig(smoothing_sigma=1.0))
+    assert all(np.isfinite(q) for q, _, _ in out) and 1 not in [r for _, r, _ in out]
 
 
 def test_smoothing_is_normalised_over_the_band():
