@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import torch
@@ -42,6 +43,32 @@ from vgiga.rotations import symmetric_angle_np
 from vgiga_proto import grid
 
 R = grid.RESOLUTION
+
+
+# Latent noise is drawn in NOISE_STREAMS independent, seeded streams (one per block of
+# centres) on a small thread pool: torch's normal generator is serial, and at n = 10 the
+# 64-d noise of ~10^4 centres costs as much as all the decoder's matmuls. The streams are
+# fixed, so the noise depends on (seed, shape) only, not on threads or scheduling.
+NOISE_STREAMS = 4
+_NOISE_POOL = ThreadPoolExecutor(max_workers=2, thread_name_prefix="vgiga-noise")
+
+
+def parallel_normal(shape: tuple[int, int, int], seed: int) -> torch.Tensor:
+    """Standard normal noise of `shape` (N, S, L), a function of (seed, shape) only."""
+    out = torch.empty(shape)
+    n = shape[0]
+    bounds = np.linspace(0, n, NOISE_STREAMS + 1).astype(int)
+    seeds = np.random.SeedSequence(seed).generate_state(NOISE_STREAMS, dtype=np.uint64)
+
+    def fill(k: int) -> None:
+        if bounds[k + 1] > bounds[k]:
+            g = torch.Generator().manual_seed(int(seeds[k]) & 0x7FFF_FFFF_FFFF_FFFF)
+            # grad mode is per thread, and `out` may be an inference tensor
+            with torch.inference_mode():
+                out[bounds[k] : bounds[k + 1]].normal_(generator=g)
+
+    list(_NOISE_POOL.map(fill, range(NOISE_STREAMS)))
+    return out
 
 
 def centre_mask(values: np.ndarray, cfg: InferenceConfig) -> np.ndarray:
@@ -207,15 +234,17 @@ class Detector:
 
     def sample(self, planes: torch.Tensor, b: int, index: np.ndarray, params: DetectParams):
         """Raw grasp samples (N centres x S) at voxel `index` (N, 3) of batch item b."""
-        gen = torch.Generator().manual_seed(int(params.seed))
         points = torch.from_numpy(centre_points(index))
         if self.factored:
             feats = gather_features(planes, b, torch.from_numpy(index.astype(np.int64)))
         else:
             feats = sample_planes(planes[:, b : b + 1], points[None])[0]
         n = params.num_samples if self.model.stochastic else 1
-        return self.model.sample_grasps(points, feats, n, float(params.temperature), gen,
-                                        factored=self.factored)
+        eps = None
+        if self.model.stochastic:
+            eps = parallel_normal((len(index), n, self.model.cfg.latent_dim), int(params.seed))
+        return self.model.sample_grasps(points, feats, n, float(params.temperature), None,
+                                        factored=self.factored, eps=eps)
 
     def mesh(self, planes: torch.Tensor, vol: TsdfVolume) -> Mesh | None:
         """Marching cubes (level: occupancy 0.5) of the occupancy head at the voxel

@@ -188,10 +188,12 @@ class GraspModel(nn.Module):
 
     def sample_grasps(self, points: torch.Tensor, feats: torch.Tensor, num_samples: int,
                       temperature: float, gen: torch.Generator | None,
-                      factored: bool = True) -> GraspSamples:
+                      factored: bool = True, eps: torch.Tensor | None = None) -> GraspSamples:
         """Grasps at centres `points` (N, 3) (normalised) with plane features (N, 3C).
 
-        `factored` evaluates the latent-independent decoder terms once per centre;
+        The latent noise is `eps` (N, num_samples, latent) when given (the inference
+        pipeline draws it in parallel streams), else drawn from `gen`. `factored`
+        evaluates the latent-independent decoder terms once per centre;
         `factored=False` is the straightforward computation (same result)."""
         raise NotImplementedError
 
@@ -257,7 +259,8 @@ class Giga(GraspModel):
         q = torch.sigmoid(self.qual_decoder(b["pos"], feats).squeeze(-1))
         return q.unsqueeze(1), b["label"].float().unsqueeze(1)
 
-    def sample_grasps(self, points, feats, num_samples, temperature, gen, factored=True):
+    def sample_grasps(self, points, feats, num_samples, temperature, gen, factored=True,
+                      eps=None):
         q, r, w = self._heads(points, feats)
         return GraspSamples(torch.sigmoid(q).unsqueeze(1), r.unsqueeze(1),
                             None if w is None else w.unsqueeze(1))
@@ -291,9 +294,11 @@ class _LatentGrasp(GraspModel):
         """Mean and log-variance (N, L) of z at inference."""
         raise NotImplementedError
 
-    def sample_grasps(self, points, feats, num_samples, temperature, gen, factored=True):
+    def sample_grasps(self, points, feats, num_samples, temperature, gen, factored=True,
+                      eps=None):
         n = points.shape[0]
-        eps = _noise((n, num_samples, self.cfg.latent_dim), gen, feats)
+        if eps is None:
+            eps = _noise((n, num_samples, self.cfg.latent_dim), gen, feats)
         if not factored:
             mu, logvar = self._sampling_stats(points, feats)
             z = mu.unsqueeze(1) + (temperature * torch.exp(0.5 * logvar)).unsqueeze(1) * eps
