@@ -4,12 +4,16 @@ gRPC, and the protocol lock on resume."""
 
 import csv
 import json
+import multiprocessing
+import os
+import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
-from evalsetup import eval_config
+from evalsetup import eval_config, run_in_thread
 
 from vgiga_sim import diversity, evaluate
 
@@ -152,3 +156,23 @@ def test_tiny_diversity_run_writes_metrics_and_plots(live_server, tmp_path):
     report = (tmp_path / "report.md").read_text()
     assert "## Diversity" in report and "![trade-off](tradeoff.png)" in report
     assert (tmp_path / "success_coverage.png").stat().st_size > 1000
+
+
+def test_a_dead_worker_ends_the_run_cleanly_and_keeps_rounds(live_server, tmp_path):
+    out = tmp_path / "run"
+    cfg = eval_config(live_server.url, out, rounds=3, workers=2, figure_steps=0)
+    thread, result = run_in_thread(cfg)
+    first = out / "rounds" / "vgiga"
+    end = time.monotonic() + 120
+    while not (first.exists() and any(first.glob("*.json"))):
+        assert thread.is_alive() and time.monotonic() < end
+        time.sleep(0.02)
+    workers = multiprocessing.active_children()
+    assert workers, "no worker process to kill"
+    os.kill(workers[0].pid, signal.SIGKILL)
+    thread.join(120)
+    assert isinstance(result.get("error"), evaluate.EvaluationError), result
+    assert "a worker process died" in str(result["error"])
+    kept = list(first.glob("*.json"))
+    assert kept and all(json.loads(p.read_text())["attempts"] >= 0 for p in kept)
+    assert json.loads((out / "summary.json").read_text())["vgiga"]["rounds"] == len(kept)

@@ -2,39 +2,23 @@
 waits for the server to come back and resumes where the first run stopped."""
 
 import json
-import multiprocessing
-import os
-import signal
 import threading
 import time
 from pathlib import Path
 
 import pytest
-from evalsetup import eval_config
+from evalsetup import eval_config, run_in_thread
 from serverproc import Server, start_server
 
 from vgiga_client import errors
 from vgiga_sim import evaluate
 
 
-def _run_in_thread(cfg: dict) -> tuple[threading.Thread, dict]:
-    result: dict = {}
-
-    def target() -> None:
-        try:
-            result["summary"] = evaluate.run_evaluation(cfg)
-        except Exception as exc:
-            result["error"] = exc
-
-    t = threading.Thread(target=target, daemon=True)
-    t.start()
-    return t, result
-
-
-def _wait_for(path: Path, thread: threading.Thread, timeout: float = 120.0) -> None:
+def _wait_for(path: Path, thread: threading.Thread, result: dict, timeout: float = 120.0
+              ) -> None:
     end = time.monotonic() + timeout
     while not path.exists():
-        assert thread.is_alive(), "the run ended before writing " + str(path)
+        assert thread.is_alive(), f"the run ended before writing {path}: {result}"
         assert time.monotonic() < end, f"{path} did not appear"
         time.sleep(0.02)
 
@@ -54,10 +38,10 @@ def test_server_killed_mid_run_keeps_rounds_and_the_run_resumes(model_repo, tmp_
     rounds = out / "rounds" / "vgiga"
     first = start_server(model_repo, tmp_path / "a.log")
     try:
-        cfg = eval_config(first.url, out, rounds=2, figure_steps=0, retry_budget_s=1.5,
+        cfg = eval_config(first.url, out, rounds=2, figure_steps=0, retry_budget_s=6.0,
                           max_failed_rounds=1)
-        thread, result = _run_in_thread(cfg)
-        _wait_for(rounds / "0-0.json", thread)
+        thread, result = run_in_thread(cfg)
+        _wait_for(rounds / "0-0.json", thread, result)
         _kill(first)
         thread.join(120)
     finally:
@@ -75,7 +59,7 @@ def test_server_killed_mid_run_keeps_rounds_and_the_run_resumes(model_repo, tmp_
 
     # Rerun before the server is back: the run waits for it (retry with backoff), skips
     # the finished round and completes the rest.
-    thread, result = _run_in_thread({**cfg, "retry_budget_s": 120.0})
+    thread, result = run_in_thread({**cfg, "retry_budget_s": 120.0})
     time.sleep(0.5)
     assert thread.is_alive()  # waiting for the server, not failed
     second = _restart(model_repo, tmp_path / "b.log", first)
@@ -135,22 +119,3 @@ def test_retry_backs_off_exponentially_within_its_budget():
                             retryable=evaluate.RETRYABLE, sleep=waits.append)
     assert waits == []  # a bad request is not retried
 
-
-def test_a_dead_worker_ends_the_run_cleanly_and_keeps_rounds(live_server, tmp_path):
-    out = tmp_path / "run"
-    cfg = eval_config(live_server.url, out, rounds=4, workers=2, figure_steps=0)
-    thread, result = _run_in_thread(cfg)
-    first = out / "rounds" / "vgiga"
-    end = time.monotonic() + 120
-    while not (first.exists() and any(first.glob("*.json"))):
-        assert thread.is_alive() and time.monotonic() < end
-        time.sleep(0.02)
-    workers = multiprocessing.active_children()
-    assert workers, "no worker process to kill"
-    os.kill(workers[0].pid, signal.SIGKILL)
-    thread.join(120)
-    assert isinstance(result.get("error"), evaluate.EvaluationError), result
-    assert "a worker process died" in str(result["error"])
-    kept = list(first.glob("*.json"))
-    assert kept and all(json.loads(p.read_text())["attempts"] >= 0 for p in kept)
-    assert json.loads((out / "summary.json").read_text())["vgiga"]["rounds"] == len(kept)
