@@ -82,8 +82,11 @@ def read_dataset(root: Path, selection: str | None = None) -> SceneArrays:
         spath = root / "splits" / f"{selection}.json"
         if not spath.is_file():
             raise DatasetError(f"{spath}: selection {selection!r} not found")
+        sel = json.loads(spath.read_text())
+        if not isinstance(sel, dict) or sel.get("format") != "vgiga-selection":
+            raise DatasetError(f"{spath}: not a 'vgiga-selection' file")
         chosen = {}
-        for sid, gi in json.loads(spath.read_text()):
+        for sid, gi in sel["grasps"]:
             chosen.setdefault(str(sid), []).append(int(gi))
     ids, tsdfs, occ_p, occ_l = [], [], [], []
     per: dict[str, list[np.ndarray]] = {k: [] for k in

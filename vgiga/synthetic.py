@@ -117,25 +117,24 @@ def trial(box: Box, pos: np.ndarray, rot: np.ndarray, depth: float) -> tuple[int
 
 
 def longest_run_middle(success: np.ndarray) -> int | None:
-    """Middle index of the longest run of successes, runs wrapping around (lower middle
-    for even runs); None when nothing succeeded. All-success -> index K // 2 - 1."""
+    """The dataset format's single-label yaw: start + (length - 1) // 2 (mod K) of the
+    longest run of successes, runs wrapping from yaw K-1 to yaw 0, ties to the smaller
+    start; all-success -> run from 0; None when nothing succeeded."""
     k = len(success)
     if not success.any():
         return None
     if success.all():
         return (k - 1) // 2
-    start = int(np.flatnonzero(~success)[0])
-    best_len, best_mid, run = 0, 0, 0
-    for step in range(1, k + 1):
-        i = (start + step) % k
-        if success[i]:
-            run += 1
-            if run > best_len:
-                best_len = run
-                best_mid = (i - run + 1 + (run - 1) // 2) % k
-        else:
-            run = 0
-    return best_mid
+    best_len, best_start = 0, 0
+    for start in range(k):
+        if not success[start] or success[start - 1]:
+            continue  # not the first yaw of a run
+        length = 0
+        while success[(start + length) % k]:
+            length += 1
+        if length > best_len:
+            best_len, best_start = length, start
+    return (best_start + (best_len - 1) // 2) % k
 
 
 def scene_record(rng: np.random.Generator, boxes: list[Box], grasps: int, occ_points: int):

@@ -91,7 +91,8 @@ def test_selection_and_bad_datasets(tiny_dataset, tmp_path):
     shutil.copytree(tiny_dataset, d)
     (d / "splits").mkdir()
     ids = sorted(p.stem for p in (d / "scenes").glob("*.npz"))
-    (d / "splits" / "clean.json").write_text(json.dumps([[ids[1], 3], [ids[1], 5]]))
+    (d / "splits" / "clean.json").write_text(json.dumps(
+        {"format": "vgiga-selection", "selection": "clean", "grasps": [[ids[1], 3], [ids[1], 5]]}))
     a = read_dataset(d, "clean")
     assert a.scene_ids == [ids[1]] and list(a.grasp_index) == [3, 5]
     with pytest.raises(DatasetError, match="not found"):
@@ -116,3 +117,5 @@ def test_longest_run_middle_wraps_around():
     assert longest_run_middle(s) == 5
     assert longest_run_middle(np.array([0, 1, 1, 0, 0, 0], bool)) == 1
     assert longest_run_middle(np.zeros(6, bool)) is None
+    assert longest_run_middle(np.ones(6, bool)) == 2
+    assert longest_run_middle(np.array([1, 1, 0, 1, 1, 0], bool)) == 0  # tie: smaller start
