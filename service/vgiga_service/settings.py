@@ -51,5 +51,6 @@ def _convert(name: str, type_name: object, raw: str) -> object:
         if kind.startswith("float"):
             return float(raw)
     except ValueError:
-        raise ValueError(f"VGIGA_{name.upper()}={raw!r} is not a {kind.split()[0]}") from None
+        want = "an integer" if kind.startswith("int") else "a number"
+        raise ValueError(f"VGIGA_{name.upper()}={raw!r} is not {want}") from None
     return raw

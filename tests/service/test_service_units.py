@@ -56,7 +56,7 @@ def test_settings_from_environment_and_flags() -> None:
                            "VGIGA_BATCH_DELAY_MS": "2.5"}, grpc_port=7000, http_port=None)
     assert (s.http_port, s.grpc_port, s.models, s.batch_delay_ms) == (9000, 7000, Path("/m"),
                                                                       2.5)
-    with pytest.raises(ValueError, match="VGIGA_WORKERS='x' is not a int"):
+    with pytest.raises(ValueError, match="VGIGA_WORKERS='x' is not an integer"):
         Settings.from_env({"VGIGA_WORKERS": "x"})
 
 
