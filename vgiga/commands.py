@@ -28,6 +28,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--selection", default=None,
                    help="train on splits/<NAME>.json of the dataset (e.g. clean, balanced)")
     p.add_argument("--device", default=None, help="auto (cuda when present), cpu or cuda")
+    p.add_argument("--grasps-per-item", type=int, default=None,
+                   help="grasp points of one scene per item, sharing one encoder pass "
+                        "(default 1, as GIGA)")
     p.add_argument("--max-steps-per-epoch", type=int, default=None,
                    help="cap on optimiser steps per epoch (smoke runs)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",

@@ -180,7 +180,10 @@ class TrainConfig:
     val_fraction: float = 0.1
     seed: int = 0
     augment: bool = False
-    occ_points: int = 2048  # occupancy points per grasp item
+    occ_points: int = 2048  # occupancy points per item
+    # grasp points of one scene per item (1 = GIGA); > 1 shares the encoder pass among
+    # them, so a batch holds batch_size * grasps_per_item grasps
+    grasps_per_item: int = 1
     num_workers: int = 0
     device: str = "auto"  # "auto" = cuda when available, else cpu
     selection: str | None = None  # None = every grasp; else a splits/<name>.json of the dataset
@@ -191,5 +194,5 @@ class TrainConfig:
             raise ConfigError("TrainConfig: epochs >= 1, batch_size >= 1, lr > 0")
         if not 0.0 <= self.val_fraction < 1.0:
             raise ConfigError("TrainConfig.val_fraction must be in [0, 1)")
-        if self.occ_points < 1:
-            raise ConfigError("TrainConfig.occ_points must be >= 1")
+        if self.occ_points < 1 or self.grasps_per_item < 1:
+            raise ConfigError("TrainConfig: occ_points >= 1 and grasps_per_item >= 1")

@@ -172,8 +172,57 @@ def augment_tsdf(tsdf: np.ndarray, k: int, dz: int) -> np.ndarray:
     return shifted
 
 
+PER_GRASP = ("pos", "label", "rotations", "width", "yaw_rotations", "yaw_success",
+             "yaw_width")
+
+
+def make_item(a: SceneArrays, rows: np.ndarray, rng: np.random.Generator, occ_points: int,
+              augment: bool) -> dict[str, torch.Tensor]:
+    """Tensors of grasp points `rows` (G,) of one scene: the scene's TSDF and occupancy
+    sample once, every per-grasp tensor with a leading G dim; one augmentation for all."""
+    s = int(a.grasp_scene[rows[0]])
+    if np.any(a.grasp_scene[rows] != s):
+        raise ValueError("make_item: rows of different scenes")
+    tsdf = a.tsdf[s].astype(np.float32)
+    pos = a.pos[rows].astype(np.float64)
+    quat = a.quat[rows].astype(np.float64)
+    yq = a.yaw_quat[rows].astype(np.float64)
+    m = a.occ_points[s].shape[0]
+    take = rng.choice(m, size=min(occ_points, m), replace=False)
+    if take.size < occ_points:  # fewer samples than asked: repeat some
+        take = np.concatenate([take, rng.choice(m, occ_points - take.size)])
+    occ = a.occ_points[s][take].astype(np.float64)
+    occ_l = a.occ_labels[s][take]
+    if augment:
+        k = int(rng.integers(4))
+        kz = np.floor(pos[:, 2] / grid.VOXEL_SIZE).astype(int)
+        lo, hi = Z_RANGE[0] - kz.min(), Z_RANGE[1] - kz.max()
+        dz = int(rng.integers(lo, hi + 1)) if lo <= hi else 0
+        rot, t = augment_transform(k, dz)
+        tsdf = augment_tsdf(tsdf, k, dz)
+        pos = pos @ rot.T + t
+        occ = occ @ rot.T + t
+        turn = Rotation.from_matrix(rot)
+        quat = (turn * Rotation.from_quat(quat)).as_quat()
+        yq = (turn * Rotation.from_quat(yq.reshape(-1, 4))).as_quat().reshape(yq.shape)
+    quat = quat.astype(np.float32)
+    yq = yq.astype(np.float32)
+    return {
+        "tsdf": torch.from_numpy(np.ascontiguousarray(tsdf)),
+        "pos": torch.from_numpy(grid.world_to_normalized(pos).astype(np.float32)),
+        "label": torch.from_numpy(a.label[rows].astype(np.float32)),
+        "rotations": torch.from_numpy(np.stack([quat, flip_z_np(quat)], axis=1)),
+        "width": torch.from_numpy(a.width[rows] / grid.SIZE),
+        "occ_points": torch.from_numpy(grid.world_to_normalized(occ).astype(np.float32)),
+        "occ_labels": torch.from_numpy(occ_l.astype(np.float32)),
+        "yaw_rotations": torch.from_numpy(np.stack([yq, flip_z_np(yq)], axis=2)),
+        "yaw_success": torch.from_numpy(a.yaw_success[rows].astype(np.float32)),
+        "yaw_width": torch.from_numpy(a.yaw_width[rows] / grid.SIZE),
+    }
+
+
 class GraspDataset(Dataset):
-    """Training items over `rows` (indices into `arrays`' grasp points)."""
+    """One item per grasp point of `rows` (indices into `arrays`' grasp points)."""
 
     def __init__(self, arrays: SceneArrays, rows: np.ndarray, occ_points: int, seed: int,
                  augment: bool = False) -> None:
@@ -191,45 +240,45 @@ class GraspDataset(Dataset):
         return int(self.rows.size)
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
-        a = self.a
         g = int(self.rows[i])
-        s = int(a.grasp_scene[g])
         rng = np.random.default_rng([self.seed, self.epoch, g])
-        tsdf = a.tsdf[s].astype(np.float32)
-        pos = a.pos[g].astype(np.float64)
-        quat = a.quat[g].astype(np.float64)
-        yq = a.yaw_quat[g].astype(np.float64)
-        m = a.occ_points[s].shape[0]
-        take = rng.choice(m, size=min(self.occ_points, m), replace=False)
-        if take.size < self.occ_points:  # fewer samples than asked: repeat some
-            take = np.concatenate([take, rng.choice(m, self.occ_points - take.size)])
-        occ = a.occ_points[s][take].astype(np.float64)
-        occ_l = a.occ_labels[s][take]
-        if self.augment:
-            k = int(rng.integers(4))
-            kz = int(np.floor(pos[2] / grid.VOXEL_SIZE))
-            dz = int(rng.integers(Z_RANGE[0] - kz, Z_RANGE[1] - kz + 1))
-            rot, t = augment_transform(k, dz)
-            tsdf = augment_tsdf(tsdf, k, dz)
-            pos = rot @ pos + t
-            occ = occ @ rot.T + t
-            turn = Rotation.from_matrix(rot)
-            quat = (turn * Rotation.from_quat(quat)).as_quat()
-            yq = (turn * Rotation.from_quat(yq)).as_quat()
-        quat = quat.astype(np.float32)
-        yq = yq.astype(np.float32)
-        return {
-            "tsdf": torch.from_numpy(np.ascontiguousarray(tsdf)),
-            "pos": torch.from_numpy(grid.world_to_normalized(pos).astype(np.float32)),
-            "label": torch.tensor(float(a.label[g])),
-            "rotations": torch.from_numpy(np.stack([quat, flip_z_np(quat)])),
-            "width": torch.tensor(float(a.width[g]) / grid.SIZE),
-            "occ_points": torch.from_numpy(grid.world_to_normalized(occ).astype(np.float32)),
-            "occ_labels": torch.from_numpy(occ_l.astype(np.float32)),
-            "yaw_rotations": torch.from_numpy(np.stack([yq, flip_z_np(yq)], axis=1)),
-            "yaw_success": torch.from_numpy(a.yaw_success[g].astype(np.float32)),
-            "yaw_width": torch.from_numpy(a.yaw_width[g] / grid.SIZE),
-        }
+        item = make_item(self.a, np.array([g]), rng, self.occ_points, self.augment)
+        return {k: (v[0] if k in PER_GRASP else v) for k, v in item.items()}
+
+
+class SceneGroupDataset(Dataset):
+    """Items of `group` grasp points of one scene each, so that one encoder pass serves
+    `group` grasps. Per epoch every scene's rows are shuffled and cut into groups; the
+    last group of a scene is filled up with other rows of that scene."""
+
+    def __init__(self, arrays: SceneArrays, rows: np.ndarray, group: int, occ_points: int,
+                 seed: int, augment: bool = False) -> None:
+        self.a = arrays
+        rows = np.asarray(rows, dtype=np.int64)
+        self.by_scene = [rows[arrays.grasp_scene[rows] == s]
+                         for s in np.unique(arrays.grasp_scene[rows])]
+        self.group = group
+        self.occ_points = occ_points
+        self.seed = seed
+        self.augment = augment
+        self.set_epoch(0)
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+        self.groups: list[np.ndarray] = []
+        for rs in self.by_scene:
+            rng = np.random.default_rng([self.seed, epoch, int(self.a.grasp_scene[rs[0]])])
+            perm = rng.permutation(rs)
+            pad = (-perm.size) % self.group
+            perm = np.concatenate([perm, rng.choice(rs, pad)])
+            self.groups += list(perm.reshape(-1, self.group))
+
+    def __len__(self) -> int:
+        return len(self.groups)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        rng = np.random.default_rng([self.seed, self.epoch, 1 << 40, i])
+        return make_item(self.a, self.groups[i], rng, self.occ_points, self.augment)
 
 
 def split_rows(arrays: SceneArrays, val_fraction: float, seed: int

@@ -36,7 +36,7 @@ from tqdm import tqdm
 
 from vgiga.checkpoint import CheckpointConfig, export_model
 from vgiga.config import ConfigError, ModelConfig, TrainConfig, from_dict, to_dict
-from vgiga.dataset import GraspDataset, read_dataset, split_rows
+from vgiga.dataset import GraspDataset, SceneGroupDataset, read_dataset, split_rows
 from vgiga.models import GraspModel, build_model, default_config
 
 STATE = "trainer_state.json"
@@ -121,7 +121,7 @@ def evaluate(model: GraspModel, loader: DataLoader, device: torch.device, seed: 
             out = model.loss(batch, gen)
             prob, target = model.eval_quality(batch, gen)
             conf.add(prob, target)
-            b = batch["tsdf"].shape[0]
+            b = batch["label"].numel()
             for k, v in out.terms.items():
                 sums[k] = sums.get(k, 0.0) + v * b
             n += b
@@ -215,8 +215,15 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False,
 
     arrays = read_dataset(Path(cfg.dataset), cfg.selection)
     train_rows, val_rows = split_rows(arrays, cfg.val_fraction, cfg.seed)
-    train_ds = GraspDataset(arrays, train_rows, cfg.occ_points, cfg.seed, cfg.augment)
-    val_ds = GraspDataset(arrays, val_rows, cfg.occ_points, cfg.seed + 1, augment=False)
+    if cfg.grasps_per_item > 1:
+        train_ds = SceneGroupDataset(arrays, train_rows, cfg.grasps_per_item, cfg.occ_points,
+                                     cfg.seed, cfg.augment)
+        val_ds = SceneGroupDataset(arrays, val_rows, cfg.grasps_per_item, cfg.occ_points,
+                                   cfg.seed + 1) if val_rows.size else GraspDataset(
+                                       arrays, val_rows, cfg.occ_points, cfg.seed + 1)
+    else:
+        train_ds = GraspDataset(arrays, train_rows, cfg.occ_points, cfg.seed, cfg.augment)
+        val_ds = GraspDataset(arrays, val_rows, cfg.occ_points, cfg.seed + 1)
     data_card = {
         "dataset": str(Path(cfg.dataset).resolve()), "selection": cfg.selection,
         "manifest": arrays.manifest, "scenes": len(arrays.scene_ids),
@@ -317,7 +324,8 @@ def build_train_config(args: Any) -> TrainConfig:
     fields = {"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr,
               "seed": args.seed, "val_fraction": args.val_fraction,
               "selection": args.selection, "device": args.device,
-              "max_steps_per_epoch": args.max_steps_per_epoch}
+              "max_steps_per_epoch": args.max_steps_per_epoch,
+              "grasps_per_item": args.grasps_per_item}
     cfg = dataclasses.replace(base, **{k: v for k, v in fields.items() if v is not None},
                               augment=bool(args.augment))
     cfg.validate()

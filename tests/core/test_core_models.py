@@ -10,7 +10,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from vgiga.config import ConfigError, InferenceConfig, ModelConfig, from_dict
-from vgiga.dataset import GraspDataset, read_dataset
+from vgiga.dataset import PER_GRASP, GraspDataset, SceneGroupDataset, make_item, read_dataset
 from vgiga.inference import centre_mask, centre_points, gather_features
 from vgiga.models import (
     UnknownModelError,
@@ -145,3 +145,19 @@ def test_factored_sampling_equals_the_straightforward_computation(name, prior):
     assert torch.allclose(a.rotation, b.rotation, rtol=1e-5, atol=1e-5)
     if a.width is not None:
         assert torch.allclose(a.width, b.width, rtol=1e-5, atol=1e-5)
+
+
+def test_grouped_items_give_the_same_loss_as_single_items(tiny_dataset):
+    arrays = read_dataset(tiny_dataset)
+    rows = np.flatnonzero(arrays.grasp_scene == 0)[:5]
+    grouped = make_item(arrays, rows, np.random.default_rng(0), 128, augment=True)
+    singles = {k: (v if k in PER_GRASP else v.unsqueeze(0).expand(len(rows), *v.shape))
+               for k, v in grouped.items()}
+    model = build_model(default_config("giga", c_dim=8, unet_start_filters=8))
+    a = model.loss({k: v.unsqueeze(0) for k, v in grouped.items()}, None)
+    b = model.loss(singles, None)
+    assert torch.allclose(a.loss, b.loss, rtol=1e-5)
+    ds = SceneGroupDataset(arrays, np.arange(arrays.label.size), 5, 64, seed=0)
+    assert len(ds) == 4 * 5  # 24 points per scene -> 5 groups of 5 (one filled up)
+    assert set(np.concatenate(ds.groups)) == set(range(arrays.label.size))
+    assert all(len(set(arrays.grasp_scene[g])) == 1 for g in ds.groups)

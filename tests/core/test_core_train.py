@@ -75,6 +75,6 @@ def test_export_of_a_missing_run_fails_cleanly(tmp_path, capsys):
 @pytest.mark.parametrize("model", ["giga", "vgiga-cvae"])
 def test_other_models_train_through_the_cli(tiny_dataset, tmp_path, model):
     assert main(["train", "--dataset", str(tiny_dataset), "--model", model, "--out",
-                 str(tmp_path / model), "--epochs", "1", "--batch-size", "4", "--augment",
-                 "--max-steps-per-epoch", "2", *SMALL]) == 0
+                 str(tmp_path / model), "--epochs", "1", "--batch-size", "2", "--augment",
+                 "--grasps-per-item", "3", "--max-steps-per-epoch", "2", *SMALL]) == 0
     load_model_version(tmp_path / model / "last").verify()
