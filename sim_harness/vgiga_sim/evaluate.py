@@ -128,7 +128,11 @@ class EvalConfig(RunSettings):
     scene kind's test set. A run stops after `max_failed_rounds` rounds in a row could
     not reach the server."""
 
-    min_quality: float | None = 0.9  # GIGA's evaluation threshold (qual_th, facts §7.3)
+    # GIGA's paper command runs with --force --best (facts §7.3): the best grasp of quality
+    # >= 0.9, or, when there is none, the best one >= 0.5. Both pick the top-ranked grasp
+    # if its quality is >= 0.5, so asking the server for min_quality 0.5 and executing
+    # the first grasp is the same protocol.
+    min_quality: float | None = 0.5
     rounds: int = 100
     seeds: list[int] = field(default_factory=lambda: list(DEFAULT_SEEDS))
     workers: int = 1

@@ -38,9 +38,10 @@ def _add_server_arguments(p: argparse.ArgumentParser) -> None:
 
 def add_evaluate_arguments(p: argparse.ArgumentParser) -> None:
     _add_server_arguments(p)
-    p.add_argument("--min-quality", type=float, default=0.9,
-                   help="drop grasps below this predicted quality (GIGA's evaluation "
-                        "threshold qual_th = 0.9); a round ends when none is left")
+    p.add_argument("--min-quality", type=float, default=0.5,
+                   help="drop grasps below this predicted quality; the top-ranked grasp is "
+                        "executed, so 0.5 is GIGA's --force --best protocol (the best grasp "
+                        ">= 0.9, else the best >= 0.5); a round ends when none is left")
     p.add_argument("--rounds", type=int, default=100, help="rounds per seed")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="run seeds")
     p.add_argument("--workers", type=int, default=1,
