@@ -5,7 +5,8 @@
 
 Prints, for one TSDF and n = 1, 10, 32 latent samples per centre: p50 / p90 of the
 whole `detect` (encoder, band mask, sampling, post-processing), the per-stage medians,
-the same for the straightforward computation (bilinear sampling at every centre and the
+the median process CPU time (all threads; with --threads 1 a load-independent measure of
+the work), the same for the straightforward computation (bilinear sampling at every centre and the
 full decoder for every sample) with a check that both give the same grasps, peak RSS,
 the FLOPs of one detect (torch's FLOP counter: convolutions and matmuls) and the fraction
 of the CPU's peak they reach (peak = cores x clock x 64 fp32 FLOPs per cycle for AVX-512
@@ -37,6 +38,15 @@ from vgiga.checkpoint import load_model_version, save_random_checkpoint
 from vgiga.grasps import DetectParams, TsdfVolume
 from vgiga.inference import Detector
 from vgiga.synthetic import demo_tsdf
+
+
+def _addmm_inplace_flops(self_shape, a_shape, b_shape, *args, **kwargs) -> int:
+    return 2 * a_shape[0] * a_shape[1] * b_shape[1]
+
+
+# torch's FLOP counter knows addmm but not its in-place form, which the factored
+# decoder uses for the residual update
+INPLACE_MM = {torch.ops.aten.addmm_: _addmm_inplace_flops}
 
 
 def cpu_peak_gflops(threads: int) -> tuple[float, str]:
@@ -91,7 +101,7 @@ def main() -> int:
           f"{args.threads} threads, {len(index)} grasp centres in the band")
     print(f"CPU peak {peak:.0f} GFLOP/s ({peak_desc}); measured sgemm "
           f"{measured_sgemm_gflops():.0f} GFLOP/s")
-    print(f"{'n':>3} {'path':>16} {'p50 ms':>8} {'p90 ms':>8}  stages (median ms)"
+    print(f"{'n':>3} {'path':>16} {'p50 ms':>8} {'p90 ms':>8} {'cpu ms':>7}  stages (median ms)"
           f"{'':>30} GFLOP  %peak  grasps")
     for n in (1, 10, 32):
         params = DetectParams(num_samples=n, seed=0, min_quality=0.5)
@@ -104,23 +114,26 @@ def main() -> int:
             [g.quality for g in res_fast.grasps], [g.quality for g in res_slow.grasps],
             atol=1e-5)
         times: dict[str, list[float]] = {"fast": [], "slow": []}
+        cpu: dict[str, list[float]] = {"fast": [], "slow": []}
         stages: dict[str, dict[str, list[float]]] = {"fast": {}, "slow": {}}
         for _ in range(args.repeats):
             for key, det in (("fast", fast), ("slow", slow)):
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.process_time()
                 res = det.detect(vol, params)
                 times[key].append((time.perf_counter() - t) * 1e3)
+                cpu[key].append((time.process_time() - c) * 1e3)
                 for s, v in res.timing_ms.items():
                     stages[key].setdefault(s, []).append(v)
         for key, det in (("fast", fast), ("slow", slow)):
-            with FlopCounterMode(display=False) as fc:
+            with FlopCounterMode(display=False, custom_mapping=INPLACE_MM) as fc:
                 det.detect(vol, params)
             gflop = fc.get_total_flops() / 1e9
             p50, p90 = np.percentile(times[key], [50, 90])
             st = " ".join(f"{s.removesuffix('_ms')}={np.median(v):.1f}"
                           for s, v in stages[key].items() if s != "total_ms")
             label = "factored" if key == "fast" else "straightforward"
-            print(f"{n:>3} {label:>16} {p50:8.1f} {p90:8.1f}  {st:<48} {gflop:5.2f} "
+            print(f"{n:>3} {label:>16} {p50:8.1f} {p90:8.1f} {np.median(cpu[key]):7.1f}  "
+                  f"{st:<48} {gflop:5.2f} "
                   f"{100 * gflop / (p50 / 1e3) / peak:5.1f}  {len(res_fast.grasps)}")
         print(f"{'':>3} {'same grasps':>16} {same}")
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
