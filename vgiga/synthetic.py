@@ -17,6 +17,7 @@ multi-modal labels that `vgiga-cvae` learns. Nothing here imports the simulator.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from dataclasses import dataclass
@@ -236,10 +237,48 @@ def write_dataset(out: Path, scenes: int, seed: int = 0, grasps_per_scene: int =
     return out
 
 
+# The evaluation side view of GIGA (facts §2.5): origin (0.15, 0.15, 0.10), r = 0.6 m,
+# theta = pi / 3, phi = -pi / 2.
+SIDE_EYE = np.array([0.15, 0.15 - 0.6 * np.sin(np.pi / 3), 0.10 + 0.6 * np.cos(np.pi / 3)])
+
+
+def side_view_tsdf(boxes: list[Box], eye: np.ndarray = SIDE_EYE) -> np.ndarray:
+    """(40, 40, 40) wire-encoded TSDF of the scene seen from one camera at `eye`: the
+    signed distance along each voxel's viewing ray to the first surface (sphere-traced
+    on the analytic SDF), truncated at 4 voxels; voxels more than the truncation behind
+    the surface are unobserved (0), as in a one-view fusion."""
+    idx = np.stack(np.meshgrid(*[np.arange(grid.RESOLUTION)] * 3, indexing="ij"), -1)
+    p = grid.voxel_centers(idx).reshape(-1, 3)
+    ray = p - eye
+    dist = np.linalg.norm(ray, axis=1)
+    ray /= dist[:, None]
+    trunc = 4 * grid.VOXEL_SIZE
+    t = np.zeros(len(p))
+    # a ray needs tracing only until it hits or passes its voxel by the truncation (the
+    # voxel is then free space at full truncation either way)
+    active = np.arange(len(p))
+    for _ in range(300):
+        d = scene_sdf(boxes, eye + t[active, None] * ray[active])
+        t[active] += d
+        active = active[(d > 1e-4) & (t[active] < dist[active] + trunc)]
+        if active.size == 0:
+            break
+    sdf = t - dist
+    observed = sdf > -trunc
+    tsdf = np.clip(sdf / trunc, -1.0, 1.0).reshape(idx.shape[:3])
+    return grid.encode_tsdf(tsdf, observed.reshape(idx.shape[:3]))
+
+
 def demo_tsdf() -> np.ndarray:
-    """A fixed two-box scene (wire encoding), the built-in input of `verify` and benchmarks."""
-    return analytic_tsdf([Box((0.12, 0.14, 0.08), (0.025, 0.02, 0.03), 0.3),
-                          Box((0.19, 0.17, 0.07), (0.02, 0.045, 0.02), 1.2)])
+    """A fixed two-box scene seen from the evaluation side view (wire encoding): the
+    built-in input of `verify` and of the detect benchmark."""
+    return _demo_tsdf().copy()
+
+
+@functools.lru_cache(maxsize=1)
+def _demo_tsdf() -> np.ndarray:
+    return side_view_tsdf([Box((0.12, 0.14, 0.08), (0.025, 0.02, 0.03), 0.3),
+                           Box((0.19, 0.17, 0.07), (0.02, 0.045, 0.02), 1.2)])
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
