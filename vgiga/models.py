@@ -402,7 +402,11 @@ class VGigaCvae(_LatentGrasp):
 
     registry_name = "vgiga-cvae"
     multi_label = True
-    config_defaults: ClassVar[dict[str, object]] = {"predict_width": True, "prior": "learned"}
+    # w = 0.01, not the paper's 0.1: at 0.1 the posterior collapsed in our runs (KL 0.03
+    # nats, z unused, rotation loss stuck at the yaw average); at 0.01 z carries the yaw
+    # (KL ~3-4 nats, rotation loss 0.11 vs 0.17 at the same budget); docs/model_core.md
+    config_defaults: ClassVar[dict[str, object]] = {"predict_width": True, "prior": "learned",
+                                                    "kl_weight": 0.01}
     departures = (
         "Beyond the paper: trained on every tried yaw of a grasp point (the multi-label "
         "data the paper names as future work); the training encoder also sees the yaw's "
@@ -410,6 +414,8 @@ class VGigaCvae(_LatentGrasp):
         "Rotation is a 4-d unit quaternion and the KL term the closed-form Gaussian KL (see "
         "vgiga).",
         "Width is predicted per sample (each yaw has its measured width).",
+        "KL weight 0.01 (the paper's 0.1 is for vgiga): at 0.1 the posterior collapsed on "
+        "the yaw data (z unused); see docs/model_core.md for the measurement.",
     )
     val_acc_definition = (
         "accuracy of round(max quality over n prior samples) vs the label 'some yaw "
