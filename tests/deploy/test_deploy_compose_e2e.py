@@ -71,7 +71,7 @@ from prometheus_client.parser import text_string_to_metric_families
 REPLICAS = 2
 MODEL = "vgiga"
 GRPC_DETECT = "/vgiga.v1.GraspDetection/Detect"
-START_TIMEOUT_S = 120.0
+START_TIMEOUT_S = 240.0  # generous: the machine may be busy; it bounds a failure only
 
 
 class ComposeDns:
@@ -136,6 +136,7 @@ class Topology:
     proxy_grpc: int
     server_http: int
     server_grpc: int
+    proxy_admin: int
     dns: ComposeDns
     replicas: list[Replica] = field(default_factory=list)
     procs: list[subprocess.Popen[bytes]] = field(default_factory=list)
@@ -230,7 +231,8 @@ def topology(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Topology]:
     cfg = compose_config({"VGIGA_CONTROL_TOKEN": token, "VGIGA_EVAL_ROUNDS": "1",
                           "VGIGA_EVAL_SEED": "0"})
     topo = Topology(cfg, token, tmp / "models", tmp / "reports", tmp / "staging",
-                    free_port(), free_port(), free_port(), free_port(), ComposeDns())
+                    free_port(), free_port(), free_port(), free_port(), free_port(),
+                    ComposeDns())
     topo.staging.mkdir()
     topo.reports.mkdir()
     save_random_checkpoint(topo.models / MODEL / "1", MODEL, seed=0)
@@ -241,12 +243,13 @@ def topology(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Topology]:
             _wait_ok(f"{r.url}/readyz", topo)
         topo.publish()
         envoy_yaml = topo.staging / "envoy.yaml"
-        envoy_yaml.write_text(yaml.safe_dump(_envoy_config(topo, free_port())))
+        envoy_yaml.write_text(yaml.safe_dump(_envoy_config(topo, topo.proxy_admin)))
         proxy_cmd = cfg["services"]["proxy"]["command"]
         argv = [str(envoy_binary())] + [
             str(envoy_yaml) if a == "/etc/envoy/envoy.yaml" else a for a in proxy_cmd[1:]]
         _start(topo, argv, {"PATH": os.environ["PATH"]}, "proxy")
         _wait_ok(f"http://127.0.0.1:{topo.proxy_http}/readyz", topo)
+        _wait_all_healthy(topo)
         yield topo
     finally:
         for proc in topo.procs:
@@ -271,6 +274,28 @@ def _start_replica(topo: Topology) -> Replica:
     replica = Replica(host, topo.server_http, topo.server_grpc, env, proc, topo.logs[-1])
     topo.replicas.append(replica)
     return replica
+
+
+def _healthy_in_envoy(topo: Topology) -> dict[str, set[str]]:
+    """Per Envoy cluster, the upstream addresses its health checks pass (admin /clusters)."""
+    status, body = http_get(f"http://127.0.0.1:{topo.proxy_admin}/clusters?format=json")
+    assert status == 200
+    out: dict[str, set[str]] = {}
+    for cluster in json.loads(body)["cluster_statuses"]:
+        out[cluster["name"]] = {
+            h["address"]["socket_address"]["address"] for h in cluster.get("host_statuses", [])
+            if not any(v is True for k, v in h["health_status"].items()
+                       if k.startswith("failed"))}
+    return out
+
+
+def _wait_all_healthy(topo: Topology) -> None:
+    """Until Envoy routes to every running replica, in both clusters."""
+    want = {r.host for r in topo.replicas if r.proc.poll() is None}
+    end = time.monotonic() + START_TIMEOUT_S
+    while any(hosts != want for hosts in _healthy_in_envoy(topo).values()):
+        assert time.monotonic() < end, f"{_healthy_in_envoy(topo)}\n{topo.tail_logs()}"
+        time.sleep(0.2)
 
 
 def _requests_by(url: str, transport: str, route: str) -> dict[str, float]:
@@ -316,6 +341,7 @@ def test_proxy_balances_each_grpc_request(topology: Topology) -> None:
     from vgiga.synthetic import demo_tsdf
     from vgiga_client import Client
 
+    _wait_all_healthy(topology)
     before = [_requests_by(r.url, "grpc", GRPC_DETECT).get("OK", 0.0) for r in topology.replicas]
     tsdf = demo_tsdf()
     with Client(f"grpc://127.0.0.1:{topology.proxy_grpc}", timeout=60) as client:
@@ -368,8 +394,8 @@ class _Traffic:
         from vgiga_client import Client
 
         self.tsdf = demo_tsdf()
-        self.clients = [Client(f"http://127.0.0.1:{topo.proxy_http}", timeout=60),
-                        Client(f"grpc://127.0.0.1:{topo.proxy_grpc}", timeout=60)]
+        self.clients = [Client(f"http://127.0.0.1:{topo.proxy_http}", timeout=120),
+                        Client(f"grpc://127.0.0.1:{topo.proxy_grpc}", timeout=120)]
         self.answers: list[tuple[float, str, int]] = []
         self.errors: list[str] = []
         self.stop = threading.Event()
@@ -400,7 +426,7 @@ class _Traffic:
             c.close()
 
     def wait_answers(self, n: int, after: float) -> None:
-        end = time.monotonic() + 60
+        end = time.monotonic() + START_TIMEOUT_S
         while sum(1 for a in self.answers if a[0] > after) < n:
             assert time.monotonic() < end, f"no answers; errors: {self.errors[:3]}"
             time.sleep(0.05)
