@@ -1,7 +1,8 @@
 """Do the samples at one centre cover its successful grasp modes? (multi-label data)
 
 For every grasp point with at least one successful yaw, n samples are drawn at its
-exact position; a sample is 'good' when its predicted quality is >= 0.5. Reported:
+exact position; a sample is 'good' when its predicted quality is >= min_quality (0.5;
+0 measures where the samples go, whatever the quality head says). Reported:
 
 - coverage: share of the successful yaws that some good sample lies within `tol_deg` of
   (modulo the gripper flip), averaged over points (1.0 = every mode found);
@@ -31,7 +32,7 @@ from vgiga_proto import grid
 
 def mode_coverage(model: GraspModel, arrays: SceneArrays, rows: np.ndarray,
                   num_samples: int = 32, temperature: float = 1.0, tol_deg: float = 15.0,
-                  seed: int = 0) -> dict[str, float]:
+                  seed: int = 0, min_quality: float = 0.5) -> dict[str, float]:
     """The three figures above over grasp points `rows` with a successful yaw."""
     tol = np.deg2rad(tol_deg)
     rows = np.asarray([r for r in rows if arrays.yaw_success[r].any()])
@@ -48,7 +49,7 @@ def mode_coverage(model: GraspModel, arrays: SceneArrays, rows: np.ndarray,
             q, rot = out.quality.numpy(), out.rotation.numpy()
             for i, r in enumerate(rs):
                 modes = arrays.yaw_quat[r][arrays.yaw_success[r]]
-                good = rot[i][q[i] >= 0.5]
+                good = rot[i][q[i] >= min_quality]
                 if len(good) == 0:
                     cover.append(0.0)
                     good_n.append(0)
@@ -78,6 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--split", choices=("val", "all"), default="val")
     ap.add_argument("--val-fraction", type=float, default=0.1)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--min-quality", type=float, default=0.5)
     args = ap.parse_args(argv)
     arrays = read_dataset(args.dataset)
     train_rows, val_rows = split_rows(arrays, args.val_fraction, args.seed)
@@ -85,7 +87,10 @@ def main(argv: list[str] | None = None) -> int:
     for path in args.model:
         vdir = path / "best" if (path / "best").is_dir() else path
         m = load_model_version(vdir)
-        res = mode_coverage(m.model, arrays, rows, args.samples, args.temperature)
+        res = mode_coverage(m.model, arrays, rows, args.samples, args.temperature,
+                            min_quality=args.min_quality)
+        res["chance_precision"] = float(np.mean(
+            [arrays.yaw_success[r].mean() for r in rows if arrays.yaw_success[r].any()]))
         print(json.dumps({"model": str(path), "registry": m.config["model"],
                           "prior": m.config["model_config"].get("prior"), **res}))
     return 0
