@@ -27,7 +27,7 @@ RUN apt-get update \
     && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends \
        libgl1 libegl1 libgomp1 libusb-1.0-0 \
     && rm -rf /var/lib/apt/lists/*
-RUN useradd --system --uid 10001 --user-group --create-home --home-dir /home/vgiga vgiga
+RUN useradd --system --uid 10001 --user-group --no-create-home --home-dir /opt/vgiga vgiga
 COPY --from=build /opt/venv /opt/venv
 COPY deploy/probe.py /opt/vgiga/deploy/
 # HOME and MPLCONFIGDIR in /tmp: compose runs this image as the host user's uid (so that

@@ -34,7 +34,7 @@ COPY sim_harness/ sim_harness/
 RUN pip install ".[service]"
 
 FROM ${PYTHON_IMAGE}
-RUN useradd --system --uid 10001 --user-group --create-home --home-dir /home/vgiga vgiga
+RUN useradd --system --uid 10001 --user-group --no-create-home --home-dir /opt/vgiga vgiga
 COPY --from=build /opt/venv /opt/venv
 COPY deploy/probe.py deploy/reload.py /opt/vgiga/deploy/
 ENV PATH=/opt/venv/bin:$PATH \
