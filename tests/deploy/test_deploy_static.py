@@ -298,8 +298,7 @@ def test_dockerfile_runtime_stage(name: str) -> None:
         assert Path("/opt/vgiga/deploy/reload.py") in copied
     cmd = final.all("CMD")[-1][0]
     assert cmd[0] == "vgiga"
-    _help(_local(list(cmd[:2])) if len(cmd) > 1 and not cmd[1].startswith("-")
-          else _local(["vgiga"]))
+    _help(_local([a for a in cmd if a != "--help"]))  # the default command exists
 
 
 def test_service_image_ports_env_health_and_torch_args(compose: dict[str, Any]) -> None:
