@@ -30,7 +30,7 @@ from vgiga_proto import grid
 GRASP_KEYS = ("pos", "label", "rotations", "width", "yaw_rotations", "yaw_success",
               "yaw_width")
 LOGVAR_RANGE = (-10.0, 6.0)  # keeps exp(logvar) finite early in training
-CHUNK_ROWS = 16384  # samples per block of the factored sampling (L2-sized activations)
+CHUNK_ROWS = 4096  # samples per block of the factored sampling (activations stay in L2)
 
 
 class UnknownModelError(KeyError):

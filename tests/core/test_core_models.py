@@ -134,7 +134,7 @@ def test_factored_sampling_equals_the_straightforward_computation(name, prior):
     # non-zero second layers, so the residual branches matter
     for p in model.parameters():
         p.data.normal_(0, 0.1)
-    n = 3500  # more than one chunk of centres at n = 10
+    n = 1100  # more than one chunk of centres at n = 10
     pts = torch.rand(n, 3) - 0.5
     feats = torch.randn(n, model.feat_dim)
     with torch.inference_mode():
