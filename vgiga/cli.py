@@ -81,8 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
         try:
             module = importlib.import_module(name)
         except ModuleNotFoundError as exc:
-            if exc.name == name:
-                continue  # component not written yet
+            if exc.name in (name, name.split(".")[0]):
+                continue  # that component is not installed
             raise
         module.register(sub)
     return parser
