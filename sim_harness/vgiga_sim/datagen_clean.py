@@ -19,7 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from vgiga_sim.datagen_runner import MANIFEST, SCENES, DatasetError, dataset_lock, write_atomic
+from vgiga_sim.datagen_runner import MANIFEST, SCENES, DatasetError, dataset_lock
+from vgiga_sim.files import atomic_write
 
 CLEAN_LOWER = 0.02  # m
 CLEAN_UPPER = 0.28  # m
@@ -28,7 +29,7 @@ SPLITS = "splits"
 
 def _write_json(path: Path, obj: dict[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_atomic(path, (json.dumps(obj, separators=(",", ":")) + "\n").encode())
+    atomic_write(path, (json.dumps(obj, separators=(",", ":")) + "\n").encode())
 
 
 def select(root: Path, seed: int = 0) -> dict[str, dict[str, int]]:
@@ -79,7 +80,7 @@ def select(root: Path, seed: int = 0) -> dict[str, dict[str, int]]:
         **counts["balanced"], "grasps": pairs(chosen)})
     manifest = json.loads(manifest_path.read_text())
     manifest.update(cleaned=True, balanced=True, splits={**counts, "scenes": len(ids)})
-    write_atomic(manifest_path, (json.dumps(manifest, indent=2) + "\n").encode())
+    atomic_write(manifest_path, (json.dumps(manifest, indent=2) + "\n").encode())
     return counts
 
 

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from vgiga_sim.datagen import FORMAT_VERSION, YAW_COUNT, GenerateConfig, SceneResult, scene_id
+from vgiga_sim.files import atomic_write
 
 MANIFEST = "manifest.json"
 SCENES = "scenes"
@@ -51,14 +52,6 @@ class DatasetError(RuntimeError):
 
 
 # -- files ----------------------------------------------------------------------------
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write `data` to `path` via a temporary name in the same folder, then rename."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
-
-
 def code_version() -> str:
     """Package version plus the git commit of this checkout ('unknown' outside git)."""
     from importlib.metadata import PackageNotFoundError, version
@@ -149,8 +142,8 @@ class Dataset:
         """Write one finished scene (spec first, the npz last: a scene exists once its
         npz does) and update the manifest."""
         stem = self.scenes_dir / result.scene_id
-        write_atomic(stem.with_suffix(".json"), result.spec_json.encode())
-        write_atomic(stem.with_suffix(".npz"), result.npz)
+        atomic_write(stem.with_suffix(".json"), result.spec_json.encode())
+        atomic_write(stem.with_suffix(".npz"), result.npz)
         with np.load(io.BytesIO(result.npz)) as d:
             self._count(result.index, d["label"], d["yaw_outcome"],
                         len(result.npz) + len(result.spec_json.encode()))
@@ -189,7 +182,7 @@ class Dataset:
             if prev.get("splits", {}).get("scenes") == c["scenes"]:
                 manifest.update(cleaned=prev.get("cleaned", False),
                                 balanced=prev.get("balanced", False), splits=prev["splits"])
-        write_atomic(old, (json.dumps(manifest, indent=2) + "\n").encode())
+        atomic_write(old, (json.dumps(manifest, indent=2) + "\n").encode())
 
 
 @contextlib.contextmanager

@@ -38,7 +38,6 @@ import csv
 import io
 import json
 import multiprocessing
-import os
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -55,6 +54,7 @@ from tqdm import tqdm
 from vgiga_client import Client, errors
 from vgiga_proto.grid import MAX_OPENING
 from vgiga_sim import camera, metrics, noise, report, tsdf
+from vgiga_sim.files import atomic_write
 from vgiga_sim.gripper import Gripper
 from vgiga_sim.objects import get_object_set
 from vgiga_sim.scenes import generate_scene, get_scene_kind
@@ -203,17 +203,6 @@ def detect_seed(seed: int, round_id: int, step: int) -> int:
 
 
 # --------------------------------------------------------------------------- files
-
-
-def atomic_write(path: Path, data: str | bytes) -> None:
-    """Write `data` to `path` through a temporary file in the same folder and a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as f:
-        f.write(data.encode() if isinstance(data, str) else data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def _append_lines(path: Path, lines: list[str]) -> None:

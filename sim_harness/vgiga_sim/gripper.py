@@ -26,7 +26,8 @@ import pybullet
 import pybullet_data
 
 from vgiga_proto import grid
-from vgiga_sim.objects import cache_dir, mesh_bounds, write_atomic
+from vgiga_sim.files import atomic_write
+from vgiga_sim.objects import cache_dir, mesh_bounds
 from vgiga_sim.transform import Transform
 from vgiga_sim.world import DT, World
 
@@ -130,7 +131,7 @@ def hand_urdf() -> Path:
     path = cache_dir() / f"hand-{digest}.urdf"
     if not path.is_file():
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_atomic(path, text)
+        atomic_write(path, text)
     return path
 
 

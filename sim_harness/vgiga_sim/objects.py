@@ -20,7 +20,6 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
-import tempfile
 import xml.etree.ElementTree as ET
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -30,6 +29,7 @@ import numpy as np
 import pybullet
 import pybullet_data
 
+from vgiga_sim.files import atomic_write
 from vgiga_sim.transform import Transform
 
 OBJECT_MASS = 0.1  # kg, as the random_urdfs objects
@@ -222,18 +222,9 @@ def primitives_dir() -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     for name, kind, dims in _primitive_specs():
         text = _box_obj(*dims) if kind == "box" else _cylinder_obj(*dims)
-        write_atomic(folder / f"{name}.obj", text)
-    write_atomic(folder / "DONE", "")
+        atomic_write(folder / f"{name}.obj", text)
+    atomic_write(folder / "DONE", "")
     return folder
-
-
-def write_atomic(path: Path, data: str | bytes) -> None:
-    """Write `data` to `path` through a temporary file in the same folder, so readers
-    never see a partial file."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "wb") as f:
-        f.write(data.encode() if isinstance(data, str) else data)
-    os.replace(tmp, path)
 
 
 # -- registry ------------------------------------------------------------------------

@@ -25,14 +25,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from vgiga_proto import grid
+from vgiga_sim.files import atomic_write
 
 SCENE_TITLES = {"pile": "Pile", "packed": "Packed"}
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _save_figure(fig: plt.Figure, path: Path) -> None:
@@ -344,12 +339,12 @@ def write_report(out: Path, merge: Sequence[Path] = ()) -> Path:
             trade = plot_tradeoff(div["sweep"], out / "tradeoff.png")
             parts.append(f"![trade-off]({trade.name})\n")
     path = out / "report.md"
-    _atomic_write_text(path, "\n".join(parts))
+    atomic_write(path, "\n".join(parts))
     return path
 
 
 def write_table(out: Path, merge: Sequence[Path] = ()) -> Path:
     """Write `out/table.md` (Table I layout) for the run in `out` and those in `merge`."""
     path = Path(out) / "table.md"
-    _atomic_write_text(path, table_one(load_results([*merge, out])))
+    atomic_write(path, table_one(load_results([*merge, out])))
     return path

@@ -17,8 +17,8 @@ from vgiga_sim.camera import (
     eval_side_view,
     render,
 )
+from vgiga_sim.files import atomic_write
 from vgiga_sim.noise import apply_noise
-from vgiga_sim.objects import write_atomic
 from vgiga_sim.scenes import SceneSpec, build_scene, generate_scene
 from vgiga_sim.transform import Transform
 from vgiga_sim.tsdf import observe
@@ -47,7 +47,7 @@ def save_picture(path: Path, rgb: np.ndarray) -> None:
 
     buf = io.BytesIO()
     plt.imsave(buf, rgb, format="png")
-    write_atomic(path, buf.getvalue())
+    atomic_write(path, buf.getvalue())
 
 
 def scene_command(args: argparse.Namespace) -> int:
@@ -82,7 +82,7 @@ def scene_command(args: argparse.Namespace) -> int:
     spec.save(out / "scene.json")
     buf = io.BytesIO()
     np.save(buf, values.astype(np.float32))
-    write_atomic(out / "tsdf.npy", buf.getvalue())
+    atomic_write(out / "tsdf.npy", buf.getvalue())
     save_picture(out / "scene.png", rgb)
     print(f"{spec.kind} scene, seed {spec.seed}, object set {spec.object_set}: "
           f"{len(spec.objects)} objects ({spec.requested} requested)")

@@ -19,12 +19,12 @@ import pybullet
 from scipy.spatial.transform import Rotation
 
 from vgiga_proto import grid
+from vgiga_sim.files import atomic_write
 from vgiga_sim.objects import (
     ObjectModel,
     ObjectSet,
     get_object_set,
     object_color,
-    write_atomic,
 )
 from vgiga_sim.transform import Transform
 from vgiga_sim.world import ObjectInstance, World
@@ -87,7 +87,7 @@ class SceneSpec:
 
     def save(self, path: str | Path) -> None:
         """Write as JSON (temporary name, then rename)."""
-        write_atomic(Path(path), self.to_json())
+        atomic_write(Path(path), self.to_json())
 
     @classmethod
     def load(cls, path: str | Path) -> SceneSpec:
