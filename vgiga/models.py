@@ -304,17 +304,19 @@ class _LatentGrasp(GraspModel):
             z = mu.unsqueeze(1) + (temperature * torch.exp(0.5 * logvar)).unsqueeze(1) * eps
             q, r, w = self._decode(points, feats, z)
             return GraspSamples(torch.sigmoid(q), r, w)
+        # Everything that does not depend on the sample is computed once per centre, for
+        # all centres at once: the latent statistics, the decoder's feature projections,
+        # and fc_z(mu) (fc_z is linear, so fc_z(mu + s * eps) = fc_z(mu) + fc_z(s * eps)).
+        mu, logvar = self._sampling_stats(points, feats)
+        scale = (temperature * torch.exp(0.5 * logvar)).unsqueeze(1)  # (N, 1, L)
+        proj = self.grasp_decoder.project(points, feats, z_mean=mu)
         out = torch.empty(n, num_samples, self.out_dim, dtype=feats.dtype, device=feats.device)
         # Centre chunks keep each block's activations in the L2 cache; the noise is drawn
         # once above, so the result does not depend on the chunk size.
         chunk = max(64, CHUNK_ROWS // num_samples)
         for a in range(0, n, chunk):
-            p, c = points[a : a + chunk], feats[a : a + chunk]
-            mu, logvar = self._sampling_stats(p, c)
-            z = torch.addcmul(mu.unsqueeze(1), (temperature * torch.exp(0.5 * logvar)
-                                                ).unsqueeze(1), eps[a : a + chunk])
-            out[a : a + chunk] = self.grasp_decoder.run_projected(
-                self.grasp_decoder.project(p, c), z)
+            b = min(n, a + chunk)
+            self.grasp_decoder.run_projected(proj[a:b], scale[a:b] * eps[a:b], out=out[a:b])
         q, r, w = self._split_out(out)
         return GraspSamples(torch.sigmoid(q), r, w)
 

@@ -149,27 +149,50 @@ class LocalDecoder(nn.Module):
             h = block(h + fc_c(c))
         return self.fc_out(F.relu(h))
 
-    def project(self, p: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
-        """Latent-independent terms (N, n_blocks, hidden): block 0 also holds Linear(p)."""
+    def project(self, p: torch.Tensor, c: torch.Tensor,
+                z_mean: torch.Tensor | None = None) -> torch.Tensor:
+        """Latent-independent terms (N, n_blocks + 1, hidden) for `run_projected`.
+
+        Row i < n_blocks is what is added to h before block i: Linear_i(c), plus the
+        previous block's output bias, plus (block 0) Linear(p) and Linear_z(z_mean) when a
+        latent mean is given (then `run_projected` takes z - z_mean). The last row is the
+        last block's output bias."""
+        k = len(self.fc_c)
         # one (N, F) x (F, K * H) matmul instead of K thin ones
         w = torch.cat([fc.weight for fc in self.fc_c], dim=0)
         b = torch.cat([fc.bias for fc in self.fc_c], dim=0)
-        proj = torch.addmm(b, c, w.t()).view(c.shape[0], len(self.fc_c), -1)
+        proj = c.new_empty(c.shape[0], k + 1, self.fc_p.out_features)
+        torch.addmm(b, c, w.t(), out=proj[:, :k].view(c.shape[0], -1))
         proj[:, 0] += self.fc_p(p)
+        if z_mean is not None:
+            assert self.fc_z is not None
+            proj[:, 0].addmm_(z_mean, self.fc_z.weight.t())
+        proj[:, 1:k] += torch.stack([blk.fc1.bias for blk in self.blocks[:-1]])
+        proj[:, k] = self.blocks[-1].fc1.bias
         return proj
 
-    def run_projected(self, proj: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-        """Evaluate (N, S) latent samples z (N, S, latent) against `project`'s (N, K, H)
-        -> (N, S, out_dim). Identical maths to `forward` with p and c repeated S times."""
+    def run_projected(self, proj: torch.Tensor, z: torch.Tensor,
+                      out: torch.Tensor | None = None) -> torch.Tensor:
+        """Evaluate (N, S) latent inputs z (N, S, latent) against `project`'s rows
+        -> (N, S, out_dim). The same maths as `forward` with p and c repeated S times,
+        with the per-point terms added once per block and the matmuls done in place."""
         n, s, _ = z.shape
         hidden = proj.shape[-1]
         assert self.fc_z is not None
-        h = (z.reshape(n * s, -1) @ self.fc_z.weight.t()).view(n, s, hidden)
+        flat = torch.mm(z.reshape(n * s, -1), self.fc_z.weight.t())
+        h = flat.view(n, s, hidden)
+        relu_buf = torch.empty_like(flat)
+        mid = torch.empty_like(flat)
         for i, block in enumerate(self.blocks):
             h += proj[:, i : i + 1]
-            flat = h.view(n * s, hidden)
-            t = torch.addmm(block.fc0.bias, F.relu(flat), block.fc0.weight.t())
-            t.relu_()
-            flat.addmm_(t, block.fc1.weight.t()).add_(block.fc1.bias)
-        flat = F.relu(h.view(n * s, hidden))
-        return torch.addmm(self.fc_out.bias, flat, self.fc_out.weight.t()).view(n, s, -1)
+            torch.clamp_min(flat, 0.0, out=relu_buf)
+            torch.addmm(block.fc0.bias, relu_buf, block.fc0.weight.t(), out=mid)
+            mid.relu_()
+            flat.addmm_(mid, block.fc1.weight.t())
+        h += proj[:, -1:]
+        flat.relu_()
+        if out is None:
+            out = flat.new_empty(n, s, self.fc_out.out_features)
+        torch.addmm(self.fc_out.bias, flat, self.fc_out.weight.t(),
+                    out=out.view(n * s, -1))
+        return out
