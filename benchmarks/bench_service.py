@@ -31,10 +31,6 @@ import numpy as np
 
 from vgiga_client import Client
 
-# The same OpenMP wait policy as `vgiga serve` sets, so the in-process baseline and the
-# server run the pipeline alike (must be set before torch loads).
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-
 TRANSPORTS = ("rest-binary", "grpc", "rest-json")
 
 
@@ -84,8 +80,13 @@ def run_clients(call_factory, clients: int, seconds: float) -> dict:
                 lat.append(time.perf_counter() - t)
 
     t0 = time.perf_counter()
-    with ThreadPoolExecutor(clients) as pool:
-        list(pool.map(worker, range(clients)))
+    if clients == 1:
+        # on this thread: the in-process pipeline runs fastest on the thread whose OpenMP
+        # team already exists (a second team makes libgomp stop spin-waiting)
+        worker(0)
+    else:
+        with ThreadPoolExecutor(clients) as pool:
+            list(pool.map(worker, range(clients)))
     wall = time.perf_counter() - t0
     return {"n": len(lat), "failed": len(fails), "first_failure": fails[0] if fails else None,
             "p50_ms": pct(lat, 50) * 1e3, "p99_ms": pct(lat, 99) * 1e3,
@@ -134,7 +135,7 @@ def main() -> int:
     proc, ports = start_server(models, a.server_arg)
     try:
         results: dict = {"machine": {"cpus": os.cpu_count(), "load_avg": os.getloadavg(),
-                                     "omp_wait_policy": os.environ["OMP_WAIT_POLICY"]},
+                                     "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY")},
                          "request": fields, "server_args": a.server_arg}
         clients = {k: make_client(k, ports) for k in TRANSPORTS}
         for c in clients.values():
@@ -226,7 +227,7 @@ def main() -> int:
 
     print(f"\nvgiga service benchmark: {os.cpu_count()} CPUs, load average at start "
           f"{results['machine']['load_avg'][0]:.1f}, OMP_WAIT_POLICY="
-          f"{os.environ['OMP_WAIT_POLICY']}; request num_samples={a.num_samples}, "
+          f"{os.environ.get('OMP_WAIT_POLICY', 'unset')}; request num_samples={a.num_samples}, "
           f"max_grasps={a.max_grasps}")
     print(f"\none client ({a.requests} interleaved requests each)")
     print(f"{'path':<12} {'p50 ms':>9} {'p99 ms':>9} {'req/s':>8} {'failed':>7} "

@@ -7,10 +7,14 @@ here, so a request means the same thing on every transport.
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import hmac
 import logging
+import threading
 import time
 import uuid
+from collections.abc import Callable
+from typing import Any
 
 from vgiga_service.contract import DetectOutcome, DetectRequest, ModelRef
 from vgiga_service.engine import InferenceEngine
@@ -24,6 +28,30 @@ log = logging.getLogger("vgiga.service")
 
 def new_request_id() -> str:
     return uuid.uuid4().hex
+
+
+def in_fresh_thread(fn: Callable[..., Any], *args: Any) -> asyncio.Future:
+    """Run `fn(*args)` on a new thread that ends with it, awaitably.
+
+    Model loading and verification run torch, and a thread that ran torch keeps an OpenMP
+    thread team for as long as it lives. libgomp counts every team: once the teams hold
+    more threads than there are CPUs it stops spin-waiting between parallel regions, and
+    every one of the pipeline's ~400 small parallel regions per detect then pays a futex
+    wake-up (measured: a detect on a 2-core machine took 2x as long). A long-lived pool
+    thread (asyncio.to_thread) would keep its team; a thread that exits frees it, so the
+    inference worker's team stays the only one."""
+    fut: concurrent.futures.Future = concurrent.futures.Future()
+
+    def run() -> None:
+        if not fut.set_running_or_notify_cancel():
+            return
+        try:
+            fut.set_result(fn(*args))
+        except BaseException as exc:  # handed to the awaiting coroutine
+            fut.set_exception(exc)
+
+    threading.Thread(target=run, name="vgiga-control", daemon=True).start()
+    return asyncio.wrap_future(fut)
 
 
 class Service:
@@ -87,14 +115,14 @@ class Service:
 
     async def reload(self, name: str) -> tuple[dict, list[Change]]:
         """Rescan one model off the event loop; rejected versions raise CHECKPOINT_REJECTED."""
-        changes = await asyncio.to_thread(self.repository.reload, name)
+        changes = await in_fresh_thread(self.repository.reload, name)
         self._record_changes(changes)
         if not self.repository.loaded().get(name):
             return {"name": name, "versions": []}, changes
         return self.repository.describe_model(name), changes
 
     def reload_all(self) -> list[Change]:
-        """SIGHUP: rescan every model (runs in a thread)."""
+        """SIGHUP: rescan every model (run it with `in_fresh_thread`)."""
         changes = self.repository.load_all()
         self._record_changes(changes)
         return changes

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
 from vgiga_service.settings import Settings
@@ -19,10 +18,6 @@ def serve(args: argparse.Namespace) -> int:
     except (ValueError, TypeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    # OpenMP threads that spin while idle starve the event loop (and everything else on a
-    # small or shared machine): on 2 busy cores a detect took 5-30x longer with the
-    # default active wait. Set before torch loads libgomp; an explicit setting wins.
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from vgiga_service.server import run
 
     return run(settings)

@@ -19,7 +19,7 @@ from collections.abc import Iterator
 
 import uvicorn
 
-from vgiga_service.app import Service
+from vgiga_service.app import Service, in_fresh_thread
 from vgiga_service.grpc_server import build_grpc_server, set_health
 from vgiga_service.rest import create_app
 from vgiga_service.settings import Settings
@@ -47,7 +47,7 @@ async def serve(settings: Settings) -> int:
     """Run until SIGTERM / SIGINT; returns the exit status."""
     service = Service(settings)
     try:
-        changes = await asyncio.to_thread(service.start)
+        changes = await in_fresh_thread(service.start)
     except ValueError as exc:
         log.error("%s", exc)
         return 2
@@ -88,7 +88,7 @@ async def serve(settings: Settings) -> int:
 
     async def reload_all() -> None:
         log.info("SIGHUP: rescanning %s", settings.models)
-        for c in await asyncio.to_thread(service.reload_all):
+        for c in await in_fresh_thread(service.reload_all):
             if c.status != "unchanged":
                 log.info("model %s version %d: %s %s", c.name, c.version, c.status, c.reason)
         if grpc_server is not None:

@@ -15,10 +15,12 @@ class Settings:
     grpc_port: int = 50051  # VGIGA_GRPC_PORT (0 = no gRPC server)
     default_model: str | None = None  # VGIGA_DEFAULT_MODEL
     control_token: str | None = None  # VGIGA_CONTROL_TOKEN: enables the control endpoints
-    # VGIGA_WORKERS: inference threads. Two, so one batch's single-threaded post-processing
-    # (masking, smoothing, NMS in numpy/scipy) overlaps the next batch's encoder pass; on
-    # 2 cores that gave about 1.35x the throughput of one worker in-process.
-    workers: int = 2
+    # VGIGA_WORKERS: inference threads. One: every thread that runs torch keeps its own
+    # OpenMP team, and once the teams outnumber the CPUs libgomp stops spin-waiting and
+    # each small parallel region pays a wake-up. On 2 cores a second worker made a lone
+    # request ~1.6x slower and did not raise throughput; requests that arrive together
+    # are batched through the encoder by the one worker instead.
+    workers: int = 1
     max_batch: int = 8  # VGIGA_MAX_BATCH: requests per encoder pass
     batch_delay_ms: float = 0.0  # VGIGA_BATCH_DELAY_MS: wait for a fuller batch
     max_queue: int = 64  # VGIGA_MAX_QUEUE: queued requests before 503 / UNAVAILABLE
