@@ -126,12 +126,18 @@ class ModelConfig:
     occ_weight: float = 1.0
     predict_width: bool = True
     prior: typing.Literal["standard", "learned"] = "learned"  # vgiga-cvae only
+    # vgiga-cvae only: prior samples per grasp point whose quality is trained against the
+    # outcome of the tried yaw they land on (0 = off, the first shipped cvae)
+    prior_quality_samples: int = 4
 
     def validate(self) -> None:
         for key in ("c_dim", "unet_depth", "unet_start_filters", "hidden", "n_blocks",
                     "latent_dim", "train_samples"):
             if getattr(self, key) < 1:
                 raise ConfigError(f"ModelConfig.{key} must be >= 1, got {getattr(self, key)}")
+        if self.prior_quality_samples < 0:
+            raise ConfigError("ModelConfig.prior_quality_samples must be >= 0, got "
+                              f"{self.prior_quality_samples}")
         for key in ("kl_weight", "width_weight", "occ_weight"):
             if getattr(self, key) < 0:
                 raise ConfigError(f"ModelConfig.{key} must be >= 0, got {getattr(self, key)}")

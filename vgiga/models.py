@@ -15,6 +15,7 @@ centre, normalised coords; `label` (B,) 0/1; `rotations` (B, 2, 4) [q, flip_z(q)
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -418,6 +419,10 @@ class VGigaCvae(_LatentGrasp):
         "Width is predicted per sample (each yaw has its measured width).",
         "KL weight 0.01 (the paper's 0.1 is for vgiga): at 0.1 the posterior collapsed on "
         "the yaw data (z unused); see docs/model_core.md for the measurement.",
+        "Quality is also trained on prior samples (what inference returns), each labelled "
+        "with the outcome of the tried yaw its rotation lands on (within 15 deg; off every "
+        "tried yaw = failure), so that quality under the prior is calibrated "
+        "(prior_quality_samples per grasp point).",
     )
     val_acc_definition = (
         "accuracy of round(max quality over n prior samples) vs the label 'some yaw "
@@ -464,11 +469,37 @@ class VGigaCvae(_LatentGrasp):
         else:
             mu_p, logvar_p = _split_stats(self.prior_encoder(pos, feats))
             kl = kl_gaussians(mu_q, logvar_q, mu_p.unsqueeze(1), logvar_p.unsqueeze(1)).mean(1)
+        if self.cfg.prior_quality_samples > 0:
+            l_prior = self._prior_quality_loss(pos, feats, yaw_rot, success, gen)
+            loss_b = loss_b + l_prior
+            terms["loss_qual_prior"] = _item(l_prior.mean())
         loss = (loss_b + self.cfg.kl_weight * kl).mean()
         terms.update(loss_all=_item(loss), loss_qual=_item(l_qual.mean()),
                      loss_rot=_item(l_rot.mean()), loss_occ=_item(occ.mean()),
                      loss_kl=_item(kl.mean()))
         return LossOutput(loss, terms, torch.sigmoid(q_logit.detach()), success)
+
+    def _prior_quality_loss(self, pos, feats, yaw_rot, success, gen) -> torch.Tensor:
+        """BCE (R,) of the quality of prior samples -- what inference returns -- against
+        the outcome of the tried yaw each sample's rotation lands on.
+
+        The per-yaw quality loss above sees posterior latents only, so under the prior the
+        quality head was uncalibrated (it scored almost every sample < 0.5). A sample
+        within half the yaw spacing (15 deg, sign- and flip-invariant) of a tried yaw
+        takes that yaw's outcome; one off every tried yaw counts as a failure (untested
+        is not trusted). Labels come from detached rotations: this trains quality only."""
+        s = self.cfg.prior_quality_samples
+        mu, logvar = self._sampling_stats(pos, feats)
+        eps = _noise((pos.shape[0], s, self.cfg.latent_dim), gen, feats)
+        z = mu.unsqueeze(1) + torch.exp(0.5 * logvar).unsqueeze(1) * eps
+        q_logit, rot, _ = self._decode(pos, feats, z)
+        with torch.no_grad():
+            # |<r, yaw_k flip f>| -> (R, S, K), the best flip of each tried yaw
+            dots = (rot.detach()[:, :, None, None, :] * yaw_rot[:, None]).sum(-1).abs()
+            best, k = dots.amax(-1).max(-1)
+            hit = best >= math.cos(math.radians(15.0) / 2.0)
+            label = success.gather(1, k) * hit
+        return F.binary_cross_entropy_with_logits(q_logit, label, reduction="none").mean(1)
 
     def eval_quality(self, batch, gen):
         """Point-level: the best of n prior samples vs 'some yaw succeeded' (the label)."""
