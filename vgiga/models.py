@@ -207,6 +207,21 @@ def _noise(shape: tuple[int, ...], gen: torch.Generator | None, like: torch.Tens
     return torch.randn(shape, generator=gen, dtype=like.dtype, device=like.device)
 
 
+PRIOR_MATCH_DEG = 15.0  # half the 30-degree spacing of the tried yaws
+
+
+def nearest_yaw_labels(rot: torch.Tensor, yaw_rot: torch.Tensor, success: torch.Tensor,
+                       max_deg: float) -> torch.Tensor:
+    """Outcome labels (R, S) for sampled rotations `rot` (R, S, 4): the outcome
+    (`success` (R, K)) of the tried yaw nearest to each sample among `yaw_rot`
+    (R, K, 2, 4, each yaw and its gripper flip), 0 when none is within `max_deg` degrees
+    (rotation angle, invariant to quaternion sign and flip)."""
+    dots = (rot[:, :, None, None, :] * yaw_rot[:, None]).sum(-1).abs()  # (R, S, K, 2)
+    best, k = dots.amax(-1).max(-1)
+    hit = best >= math.cos(math.radians(max_deg) / 2.0)
+    return success.gather(1, k) * hit
+
+
 def _split_stats(stats: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     mu, logvar = stats.chunk(2, dim=-1)
     return mu, logvar.clamp(*LOGVAR_RANGE)
@@ -493,12 +508,7 @@ class VGigaCvae(_LatentGrasp):
         eps = _noise((pos.shape[0], s, self.cfg.latent_dim), gen, feats)
         z = mu.unsqueeze(1) + torch.exp(0.5 * logvar).unsqueeze(1) * eps
         q_logit, rot, _ = self._decode(pos, feats, z)
-        with torch.no_grad():
-            # |<r, yaw_k flip f>| -> (R, S, K), the best flip of each tried yaw
-            dots = (rot.detach()[:, :, None, None, :] * yaw_rot[:, None]).sum(-1).abs()
-            best, k = dots.amax(-1).max(-1)
-            hit = best >= math.cos(math.radians(15.0) / 2.0)
-            label = success.gather(1, k) * hit
+        label = nearest_yaw_labels(rot.detach(), yaw_rot, success, PRIOR_MATCH_DEG)
         return F.binary_cross_entropy_with_logits(q_logit, label, reduction="none").mean(1)
 
     def eval_quality(self, batch, gen):

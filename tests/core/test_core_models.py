@@ -19,6 +19,7 @@ from vgiga.models import (
     kl_gaussians,
     kl_standard,
     known_models,
+    nearest_yaw_labels,
 )
 from vgiga.networks import sample_planes
 from vgiga.rotations import flip_z, rotation_loss, symmetric_rotation_features
@@ -100,6 +101,29 @@ def test_rotation_loss_is_sign_and_flip_invariant():
     f = symmetric_rotation_features(q)
     for g in (-q, flip_z(q)):
         assert torch.allclose(symmetric_rotation_features(g), f, atol=1e-6)
+
+
+def _yaw_about_z(deg: float) -> torch.Tensor:
+    h = np.radians(deg) / 2.0
+    return torch.tensor([0.0, 0.0, float(np.sin(h)), float(np.cos(h))])
+
+
+def test_prior_samples_take_the_outcome_of_the_tried_yaw_they_land_on():
+    # tried yaws 0, 30, ..., 150 deg about z; only the 60-degree one succeeded
+    yaws = torch.stack([_yaw_about_z(30.0 * k) for k in range(6)])
+    yaw_rot = torch.stack([yaws, flip_z(yaws)], dim=1)[None]  # (1, 6, 2, 4)
+    success = torch.tensor([[0.0, 0.0, 1.0, 0.0, 0.0, 0.0]])
+    samples = torch.stack([
+        _yaw_about_z(66.0),  # nearest 60 (6 deg): success
+        -_yaw_about_z(55.0),  # sign flip, 5 deg from 60: success
+        _yaw_about_z(60.0 + 180.0),  # the gripper flip of 60: success
+        _yaw_about_z(85.0),  # nearest 90: its failure
+        # 60 deg about z, then tilted 40 deg about x: off every tried yaw -> failure
+        torch.nn.functional.normalize(torch.tensor([0.3420 * 0.866, 0.3420 * 0.5,
+                                                    0.9397 * 0.5, 0.9397 * 0.866]), dim=0),
+    ])[None]
+    labels = nearest_yaw_labels(samples, yaw_rot, success, 15.0)
+    assert labels.tolist() == [[1.0, 1.0, 1.0, 0.0, 0.0]]
 
 
 def test_kl_terms_are_the_closed_form_gaussian_kl():
