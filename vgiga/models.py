@@ -434,10 +434,10 @@ class VGigaCvae(_LatentGrasp):
         "Width is predicted per sample (each yaw has its measured width).",
         "KL weight 0.01 (the paper's 0.1 is for vgiga): at 0.1 the posterior collapsed on "
         "the yaw data (z unused); see docs/model_core.md for the measurement.",
-        "Quality is also trained on prior samples (what inference returns), each labelled "
-        "with the outcome of the tried yaw its rotation lands on (within 15 deg; off every "
-        "tried yaw = failure), so that quality under the prior is calibrated "
-        "(prior_quality_samples per grasp point).",
+        "Prior samples (what inference returns) are trained too, prior_quality_samples per "
+        "grasp point: where some yaw succeeded, each sample's rotation is pulled to its "
+        "nearest successful yaw, and each sample's quality is trained against the outcome "
+        "of the tried yaw it lands on (within 15 deg; off every tried yaw = failure).",
     )
     val_acc_definition = (
         "accuracy of round(max quality over n prior samples) vs the label 'some yaw "
@@ -495,21 +495,32 @@ class VGigaCvae(_LatentGrasp):
         return LossOutput(loss, terms, torch.sigmoid(q_logit.detach()), success)
 
     def _prior_quality_loss(self, pos, feats, yaw_rot, success, gen) -> torch.Tensor:
-        """BCE (R,) of the quality of prior samples -- what inference returns -- against
-        the outcome of the tried yaw each sample's rotation lands on.
+        """Losses (R,) on prior samples -- what inference returns.
 
-        The per-yaw quality loss above sees posterior latents only, so under the prior the
-        quality head was uncalibrated (it scored almost every sample < 0.5). A sample
-        within half the yaw spacing (15 deg, sign- and flip-invariant) of a tried yaw
-        takes that yaw's outcome; one off every tried yaw counts as a failure (untested
-        is not trusted). Labels come from detached rotations: this trains quality only."""
+        The posterior terms above never decode a prior sample, and in our runs prior
+        samples landed a median 74 deg from every tried yaw, so their quality (correctly)
+        stayed near 0 and the model returned almost no grasp. Two terms fix what inference
+        sees: (1) at a point where some yaw succeeded, each prior sample's rotation is
+        pulled to its nearest successful yaw (the flip-symmetric rotation loss, min over
+        successful yaws: every sample lands on some good mode, and samples that start near
+        different modes stay on different ones); (2) each sample's quality is trained
+        against the outcome of the tried yaw its rotation lands on (within 15 deg, half
+        the yaw spacing; off every tried yaw = failure: untested is not trusted), from the
+        detached rotation."""
         s = self.cfg.prior_quality_samples
         mu, logvar = self._sampling_stats(pos, feats)
         eps = _noise((pos.shape[0], s, self.cfg.latent_dim), gen, feats)
         z = mu.unsqueeze(1) + torch.exp(0.5 * logvar).unsqueeze(1) * eps
         q_logit, rot, _ = self._decode(pos, feats, z)
         label = nearest_yaw_labels(rot.detach(), yaw_rot, success, PRIOR_MATCH_DEG)
-        return F.binary_cross_entropy_with_logits(q_logit, label, reduction="none").mean(1)
+        l_qual = F.binary_cross_entropy_with_logits(q_logit, label, reduction="none").mean(1)
+        # (R, S, K): rotation loss of every sample against every tried yaw
+        l_rot_k = rotation_loss(rot.unsqueeze(2), yaw_rot.unsqueeze(1))
+        l_rot_k = l_rot_k.masked_fill(success.unsqueeze(1) < 0.5, float("inf"))
+        has_success = success.amax(1) > 0.5
+        l_rot = torch.where(has_success, l_rot_k.amin(2).mean(1).nan_to_num(posinf=0.0),
+                            torch.zeros_like(l_qual))
+        return l_qual + l_rot
 
     def eval_quality(self, batch, gen):
         """Point-level: the best of n prior samples vs 'some yaw succeeded' (the label)."""
