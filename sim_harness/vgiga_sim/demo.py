@@ -113,6 +113,9 @@ def run_demo(models_dir: Path, out: Path, scenes: list[str], rounds: int, seeds:
         info = Client(server.url).models()
         print(f"[demo] server ready in {time.monotonic() - t0:.1f} s; default model: "
               f"{_default_label(info)}", flush=True)
+        # one folder per model version, so a rerun resumes its own rounds and a new
+        # default version starts afresh instead of mixing with the old one's
+        out = out / _default_folder(info)
         for kind in scenes:
             print(f"[demo] clutter removal, {kind}: {len(seeds)} seed(s) x {rounds} round(s)",
                   flush=True)
@@ -130,6 +133,14 @@ def run_demo(models_dir: Path, out: Path, scenes: list[str], rounds: int, seeds:
         print(f"[demo] {kind}: report {out / kind / 'report.md'}, "
               f"figures {out / kind / 'figures'}", flush=True)
     return results
+
+
+def _default_folder(info: Any) -> str:
+    """'<name>-v<version>' of the server's default model, from a ModelList."""
+    for m in info.models:
+        if m.name == info.default_model:
+            return f"{m.name}-v{m.latest_version}"
+    return str(info.default_model)
 
 
 def _default_label(info: Any) -> str:

@@ -164,6 +164,7 @@ class ModelRef:
     name: str
     version: int | None
     label: str
+    serving: int | None = None  # the version the server answers with (pinned or latest)
 
 
 def parse_model_spec(spec: str) -> tuple[str, int | None]:
@@ -599,7 +600,8 @@ def resolve_models(cfg: RunSettings) -> list[ModelRef]:
         if version is not None and version not in versions:
             raise EvaluationError(f"model {name!r} has no version {version}; the server has "
                                   f"{versions}")
-        refs.append(ModelRef(name, version, model_label(name, version)))
+        serving = version if version is not None else max(versions, default=None)
+        refs.append(ModelRef(name, version, model_label(name, version), serving))
     labels = [r.label for r in refs]
     if len(set(labels)) != len(labels):
         raise EvaluationError(f"a model is listed twice: {labels}")
@@ -616,6 +618,23 @@ def _check_resume(cfg: EvalConfig, out: Path) -> None:
     if changed:
         raise EvaluationError(f"{out} holds rounds of a different protocol ({'; '.join(changed)})"
                               "; use another --out or the same settings")
+
+
+def _check_round_version(path: Path, model: ModelRef, out: Path) -> None:
+    """A finished round is reused on resume only if the version that answered it is the
+    one the server answers with now: an unpinned model that got a new version would
+    otherwise mix two checkpoints in one row of the table."""
+    if model.serving is None:
+        return
+    rec = json.loads(path.read_text())
+    old = sorted({int(q["model_version"]) for q in rec.get("requests", [])
+                  if q.get("model_version") is not None})
+    if old and old != [model.serving]:
+        was = ", ".join(str(v) for v in old)
+        raise EvaluationError(
+            f"{out} holds rounds of {model.label} answered by version {was}, but the server "
+            f"now answers with version {model.serving}; use another --out, or pin the old "
+            f"version (--model {model.name}:{old[0]})")
 
 
 def _progress(total: int, enabled: bool) -> Any:
@@ -657,7 +676,9 @@ def run_evaluation(config: EvalConfig | dict[str, Any], merge: Sequence[Path] = 
     for model in models:
         for seed in cfg.seeds:
             for r in range(cfg.rounds):
-                if round_path(out, model.label, seed, r).exists():
+                done = round_path(out, model.label, seed, r)
+                if done.exists():
+                    _check_round_version(done, model, out)
                     continue
                 capture = (seed, r) == (figure_seed, figure_round) and cfg.figure_steps > 0
                 tasks.append((model, seed, r, capture))

@@ -137,6 +137,22 @@ def test_unknown_model_and_changed_protocol_are_refused(live_server, tmp_path):
         evaluate.EvalConfig.from_dict({"server": "x", "out": "y", "roundz": 3})
 
 
+def test_resume_refuses_rounds_answered_by_another_version(live_server, tmp_path):
+    out = tmp_path / "run"
+    evaluate.run_evaluation(eval_config(live_server.url, out))
+    done = out / "rounds" / "vgiga" / "0-0.json"
+    rec = json.loads(done.read_text())
+    assert {q["model_version"] for q in rec["requests"]} == {1}
+    # as if the round had been answered before version 1 replaced a version 0
+    for q in rec["requests"]:
+        q["model_version"] = 0
+    done.write_text(json.dumps(rec))
+    with pytest.raises(evaluate.EvaluationError,
+                       match="answered by version 0, but the server now answers with "
+                             "version 1; use another --out, or pin"):
+        evaluate.run_evaluation(eval_config(live_server.url, out))
+
+
 def test_tiny_diversity_run_writes_metrics_and_plots(live_server, tmp_path):
     cfg = {"server": live_server.url, "out": str(tmp_path), "models": ["vgiga", "giga"],
            "scenes": 1, "gt_points": 6, "max_grasps": 6, "top_k": 3, "num_samples": 3,
