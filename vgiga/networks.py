@@ -85,7 +85,7 @@ class TriPlaneEncoder(nn.Module):
         )
 
     def forward(self, tsdf: torch.Tensor) -> torch.Tensor:
-        feat = F.relu(self.conv_in(tsdf.unsqueeze(1)))  # (B, C, X, Y, Z)
+        feat = self.conv_in(tsdf.unsqueeze(1)).relu_()  # (B, C, X, Y, Z)
         # Mean over the dropped axis: xz drops y (dim 3), xy drops z (4), yz drops x (2).
         planes = [feat.mean(dim=3), feat.mean(dim=4), feat.mean(dim=2)]
         if len(self.unets) == 1:
