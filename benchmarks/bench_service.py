@@ -31,6 +31,10 @@ import numpy as np
 
 from vgiga_client import Client
 
+# The OpenMP spin-wait `vgiga serve` sets, so that the in-process baseline runs the
+# pipeline exactly as the server does (must be set before torch loads).
+os.environ.setdefault("GOMP_SPINCOUNT", "10000")
+
 TRANSPORTS = ("rest-binary", "grpc", "rest-json")
 
 
@@ -227,7 +231,8 @@ def main() -> int:
 
     print(f"\nvgiga service benchmark: {os.cpu_count()} CPUs, load average at start "
           f"{results['machine']['load_avg'][0]:.1f}, OMP_WAIT_POLICY="
-          f"{os.environ.get('OMP_WAIT_POLICY', 'unset')}; request num_samples={a.num_samples}, "
+          f"{os.environ.get('OMP_WAIT_POLICY', 'unset')}, GOMP_SPINCOUNT="
+          f"{os.environ.get('GOMP_SPINCOUNT')}; request num_samples={a.num_samples}, "
           f"max_grasps={a.max_grasps}")
     print(f"\none client ({a.requests} interleaved requests each)")
     print(f"{'path':<12} {'p50 ms':>9} {'p99 ms':>9} {'req/s':>8} {'failed':>7} "

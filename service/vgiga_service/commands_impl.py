@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from vgiga_service.settings import Settings
@@ -12,12 +13,21 @@ _FLAGS = ("models", "host", "http_port", "grpc_port", "default_model", "control_
           "drain_timeout_s", "torch_threads", "log_level")
 
 
+SPINCOUNT = "10000"
+
+
 def serve(args: argparse.Namespace) -> int:
     try:
         settings = Settings.from_env(**{k: getattr(args, k) for k in _FLAGS})
     except (ValueError, TypeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    # A bounded OpenMP spin-wait (libgomp's default is 300 000 spins): idle team threads
+    # wake fast for the pipeline's back-to-back parallel regions but stop burning the CPU
+    # that the event loop and the clients need between requests (docs/api.md, "Serving":
+    # with it benchmarks/bench_service.py passed its targets in every run).
+    # Set before torch loads libgomp; an explicit setting wins.
+    os.environ.setdefault("GOMP_SPINCOUNT", SPINCOUNT)
     from vgiga_service.server import run
 
     return run(settings)
