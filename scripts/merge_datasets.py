@@ -74,15 +74,19 @@ def merge(sources: dict[str, Path], out: Path) -> dict:
                     merged[k] = sel[k]
         _atomic_json(out / "splits" / f"{name}.json", merged)
     first = next(iter(manifests.values()))
+    rel = {tag: os.path.relpath(root.resolve(), out.resolve().parent)
+           for tag, root in sources.items()}
     manifest = {
         "format": "vgiga-dataset", "format_version": first["format_version"],
         "scene_kind": "+".join(sorted({m["scene_kind"] for m in manifests.values()})),
         "object_set": "+".join(m["object_set"] for m in manifests.values()),
         "noise": "+".join(sorted({m["noise"] for m in manifests.values()})),
         **counted,
-        "merged_from": {tag: {"path": str(root), "manifest": manifests[tag]}
-                        for tag, root in sources.items()},
-        "command": " ".join(["python", "scripts/merge_datasets.py", *sys.argv[1:]]),
+        # paths relative to the folder holding the merged dataset, not this machine's
+        "merged_from": {tag: {"path": rel[tag], "manifest": manifests[tag]}
+                        for tag in sources},
+        "command": " ".join(["python", "scripts/merge_datasets.py", "--out", out.resolve().name,
+                             *(f"{tag}={rel[tag]}" for tag in sources)]),
     }
     _atomic_json(out / "manifest.json", manifest)
     return manifest

@@ -317,7 +317,8 @@ def export_run(run_dir: Path, repo: Path, name: str, version: str, which: str = 
     src = Path(run_dir) / which
     loaded = load_model_version(src)
     card = {k: v for k, v in loaded.card.items() if k not in ("name", "version", "sha256")}
-    card["exported_from"] = str(src.resolve())
+    # the run folder's name, not this machine's path: cards ship with the repository
+    card["exported_from"] = f"{src.resolve().parent.name}/{which}"
     out = export_model(loaded.model, loaded.checkpoint_config, Path(repo) / name / version,
                        card)
     load_model_version(out).verify()

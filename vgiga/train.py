@@ -225,7 +225,9 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False,
         train_ds = GraspDataset(arrays, train_rows, cfg.occ_points, cfg.seed, cfg.augment)
         val_ds = GraspDataset(arrays, val_rows, cfg.occ_points, cfg.seed + 1)
     data_card = {
-        "dataset": str(Path(cfg.dataset).resolve()), "selection": cfg.selection,
+        # the folder's name, not this machine's path (the card ships; the manifest
+        # below identifies the data)
+        "dataset": Path(cfg.dataset).resolve().name, "selection": cfg.selection,
         "manifest": arrays.manifest, "scenes": len(arrays.scene_ids),
         "train_grasp_points": int(train_rows.size), "val_grasp_points": int(val_rows.size),
         "train_positives": int(arrays.label[train_rows].sum()),

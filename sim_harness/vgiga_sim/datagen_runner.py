@@ -468,7 +468,10 @@ def generate_command(args: argparse.Namespace) -> int:
     command = shlex.join(
         ["vgiga", "generate", "--scene", args.scene, "--grasps", str(args.grasps),
          "--grasps-per-scene", str(args.grasps_per_scene), "--seed", str(args.seed),
-         "--noise", args.noise, "--occ-points", str(args.occ_points), "--out", args.out]
+         # the folder's name, not this machine's path: manifests are committed and ship
+         # inside model cards
+         "--noise", args.noise, "--occ-points", str(args.occ_points),
+         "--out", Path(args.out).resolve().name]
         + (["--objects", args.objects] if args.objects else [])
         + (["--ray", args.ray] if args.ray else []))
     t0 = time.perf_counter()

@@ -173,6 +173,8 @@ def resumed(one_worker, tmp_path_factory) -> Path:
     manifest = json.loads((root / "manifest.json").read_text())
     finished = len(list((root / "scenes").glob("*.npz")))
     assert 1 <= finished < 3 and not manifest["complete"]
+    # the rebuild command names the dataset folder, not where it lay on this machine
+    assert manifest["command"].endswith("--out data") and str(root) not in manifest["command"]
     assert manifest["scenes"] == finished and manifest["grasp_points"] == finished * G
     assert not [p for p in (root / "scenes").iterdir() if p.name.startswith(".")]
     config = GenerateConfig("pile", None, master_seed=0, num_scenes=3, grasps_per_scene=G,
