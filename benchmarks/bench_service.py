@@ -30,10 +30,11 @@ from pathlib import Path
 import numpy as np
 
 from vgiga_client import Client
+from vgiga_service.commands_impl import SPINCOUNT  # no torch import
 
 # The OpenMP spin-wait `vgiga serve` sets, so that the in-process baseline runs the
 # pipeline exactly as the server does (must be set before torch loads).
-os.environ.setdefault("GOMP_SPINCOUNT", "10000")
+os.environ.setdefault("GOMP_SPINCOUNT", SPINCOUNT)
 
 TRANSPORTS = ("rest-binary", "grpc", "rest-json")
 
@@ -139,7 +140,8 @@ def main() -> int:
     proc, ports = start_server(models, a.server_arg)
     try:
         results: dict = {"machine": {"cpus": os.cpu_count(), "load_avg": os.getloadavg(),
-                                     "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY")},
+                                     "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
+                                     "gomp_spincount": os.environ.get("GOMP_SPINCOUNT")},
                          "request": fields, "server_args": a.server_arg}
         clients = {k: make_client(k, ports) for k in TRANSPORTS}
         for c in clients.values():

@@ -126,8 +126,8 @@ class ModelConfig:
     occ_weight: float = 1.0
     predict_width: bool = True
     prior: typing.Literal["standard", "learned"] = "learned"  # vgiga-cvae only
-    # vgiga-cvae only: prior samples per grasp point whose quality is trained against the
-    # outcome of the tried yaw they land on (0 = off, the first shipped cvae)
+    # vgiga-cvae only: prior samples per grasp point trained as inference uses them (rotation
+    # pulled to the nearest successful yaw, quality against the yaw they land on; 0 = off)
     prior_quality_samples: int = 4
 
     def validate(self) -> None:

@@ -485,7 +485,7 @@ class VGigaCvae(_LatentGrasp):
             mu_p, logvar_p = _split_stats(self.prior_encoder(pos, feats))
             kl = kl_gaussians(mu_q, logvar_q, mu_p.unsqueeze(1), logvar_p.unsqueeze(1)).mean(1)
         if self.cfg.prior_quality_samples > 0:
-            l_prior = self._prior_quality_loss(pos, feats, yaw_rot, success, gen)
+            l_prior = self._prior_sample_loss(pos, feats, yaw_rot, success, gen)
             loss_b = loss_b + l_prior
             terms["loss_qual_prior"] = _item(l_prior.mean())
         loss = (loss_b + self.cfg.kl_weight * kl).mean()
@@ -494,7 +494,7 @@ class VGigaCvae(_LatentGrasp):
                      loss_kl=_item(kl.mean()))
         return LossOutput(loss, terms, torch.sigmoid(q_logit.detach()), success)
 
-    def _prior_quality_loss(self, pos, feats, yaw_rot, success, gen) -> torch.Tensor:
+    def _prior_sample_loss(self, pos, feats, yaw_rot, success, gen) -> torch.Tensor:
         """Losses (R,) on prior samples -- what inference returns.
 
         The posterior terms above never decode a prior sample, and in our runs prior
@@ -516,10 +516,9 @@ class VGigaCvae(_LatentGrasp):
         l_qual = F.binary_cross_entropy_with_logits(q_logit, label, reduction="none").mean(1)
         # (R, S, K): rotation loss of every sample against every tried yaw
         l_rot_k = rotation_loss(rot.unsqueeze(2), yaw_rot.unsqueeze(1))
-        l_rot_k = l_rot_k.masked_fill(success.unsqueeze(1) < 0.5, float("inf"))
-        has_success = success.amax(1) > 0.5
-        l_rot = torch.where(has_success, l_rot_k.amin(2).mean(1).nan_to_num(posinf=0.0),
-                            torch.zeros_like(l_qual))
+        nearest = l_rot_k.masked_fill(success.unsqueeze(1) < 0.5, float("inf")).amin(2)
+        has_success = (success.amax(1) > 0.5).unsqueeze(1)  # (R, 1)
+        l_rot = torch.where(has_success, nearest, torch.zeros_like(nearest)).mean(1)
         return l_qual + l_rot
 
     def eval_quality(self, batch, gen):

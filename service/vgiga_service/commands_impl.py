@@ -25,7 +25,7 @@ def serve(args: argparse.Namespace) -> int:
     # A bounded OpenMP spin-wait (libgomp's default is 300 000 spins): idle team threads
     # wake fast for the pipeline's back-to-back parallel regions but stop burning the CPU
     # that the event loop and the clients need between requests (docs/api.md, "Serving":
-    # with it benchmarks/bench_service.py passed its targets in every run).
+    # the service's 8-client throughput rose from 12.9-13.2 to 12.6-14.4 req/s).
     # Set before torch loads libgomp; an explicit setting wins.
     os.environ.setdefault("GOMP_SPINCOUNT", SPINCOUNT)
     from vgiga_service.server import run

@@ -111,11 +111,12 @@ def run_demo(models_dir: Path, out: Path, scenes: list[str], rounds: int, seeds:
               f"{server.grpc_port})", flush=True)
         server.wait_ready(ready_timeout_s)
         info = Client(server.url).models()
+        name, version = _default_version(info)
         print(f"[demo] server ready in {time.monotonic() - t0:.1f} s; default model: "
-              f"{_default_label(info)}", flush=True)
+              f"{name} (version {version})", flush=True)
         # one folder per model version, so a rerun resumes its own rounds and a new
         # default version starts afresh instead of mixing with the old one's
-        out = out / _default_folder(info)
+        out = out / f"{name}-v{version}"
         for kind in scenes:
             print(f"[demo] clutter removal, {kind}: {len(seeds)} seed(s) x {rounds} round(s)",
                   flush=True)
@@ -135,20 +136,12 @@ def run_demo(models_dir: Path, out: Path, scenes: list[str], rounds: int, seeds:
     return results
 
 
-def _default_folder(info: Any) -> str:
-    """'<name>-v<version>' of the server's default model, from a ModelList."""
+def _default_version(info: Any) -> tuple[str, int | None]:
+    """(name, latest version) of the server's default model, from a ModelList."""
     for m in info.models:
         if m.name == info.default_model:
-            return f"{m.name}-v{m.latest_version}"
-    return str(info.default_model)
-
-
-def _default_label(info: Any) -> str:
-    """'name (version N)' of the server's default model, from a ModelList."""
-    for m in info.models:
-        if m.name == info.default_model:
-            return f"{m.name} (version {m.latest_version})"
-    return str(info.default_model)
+            return m.name, m.latest_version
+    return str(info.default_model), None
 
 
 def demo_command(args: argparse.Namespace) -> int:
