@@ -98,11 +98,15 @@ def gather_features(planes: torch.Tensor, b: int, index: torch.Tensor) -> torch.
     """Plane features (N, 3C) at voxel centres `index` (N, 3) of batch item b.
 
     A voxel-centre query lands exactly on a feature-cell centre, where bilinear sampling
-    returns that cell's value, so this equals `networks.sample_planes` there."""
-    feats = []
-    for p, (_, (a, c)) in enumerate(PLANES):
-        feats.append(planes[p, b][:, index[:, a], index[:, c]])  # (C, N)
-    return torch.cat(feats, dim=0).t().contiguous()
+    returns that cell's value, so this equals `networks.sample_planes` there. One row
+    gather from a (3 R^2, C) table of the three planes' cells: row p R^2 + i_a R + i_c is
+    cell (i_a, i_c) of plane p, and the (N, 3) rows of a centre, read in the planes'
+    order, are its (3C) feature vector."""
+    n_planes, _, c, h, w = planes.shape
+    table = planes[:, b].permute(0, 2, 3, 1).reshape(n_planes * h * w, c)
+    rows = torch.stack([p * h * w + index[:, a] * w + index[:, k]
+                        for p, (_, (a, k)) in enumerate(PLANES)], dim=1)
+    return table.index_select(0, rows.reshape(-1)).view(index.shape[0], n_planes * c)
 
 
 def _smooth(score: np.ndarray, mask: np.ndarray, sigma: float) -> np.ndarray:
