@@ -173,6 +173,8 @@ class Detector:
         self.model = model.eval()
         self.cfg = cfg
         self.factored = factored
+        if factored:
+            model.encoder.use_channels_last()
 
     def detect(self, vol: TsdfVolume, params: DetectParams) -> DetectResult:
         return self.detect_batch([(vol, params)])[0]
