@@ -117,6 +117,18 @@ def _smooth(score: np.ndarray, mask: np.ndarray, sigma: float) -> np.ndarray:
     return np.where(mask, num / np.maximum(den, 1e-6), 0.0).astype(np.float32)
 
 
+def _filter_box(mask: np.ndarray, index: np.ndarray, reach: int) -> tuple[slice, ...]:
+    """Bounding box of the True voxels of `mask` and of the rows of `index`, grown by
+    `reach` voxels on every side and clipped to the grid."""
+    lo, hi = index.min(axis=0), index.max(axis=0)
+    for axis in range(mask.ndim):
+        hit = np.flatnonzero(mask.any(axis=tuple(a for a in range(mask.ndim) if a != axis)))
+        if hit.size:
+            lo[axis], hi[axis] = min(lo[axis], hit[0]), max(hi[axis], hit[-1])
+    return tuple(slice(max(0, int(a) - reach), min(n, int(b) + 1 + reach))
+                 for a, b, n in zip(lo, hi, mask.shape, strict=True))
+
+
 def postprocess(
     index: np.ndarray,
     quality: np.ndarray,
@@ -135,18 +147,27 @@ def postprocess(
     if index.shape[0] == 0:
         return []
     best = q.max(axis=1)
-    vol = np.zeros(mask.shape, np.float32)
-    vol[index[:, 0], index[:, 1], index[:, 2]] = best
-    smooth = _smooth(vol, mask, cfg.smoothing_sigma)
+    # The filters run on the bounding box of the band (and the centres) grown by their
+    # reach: everything beyond it is zero in every input, so the box edges (mode
+    # 'nearest' for the Gaussian, 'reflect' for the maximum) see the same zeros the full
+    # grid has there, and the result is the full-grid result, bit for bit.
+    reach = max(int(4.0 * cfg.smoothing_sigma + 0.5), cfg.nms_window) + 1
+    box = _filter_box(mask, index, reach)
+    local = index - np.array([b.start for b in box])
+    at = (local[:, 0], local[:, 1], local[:, 2])
+    vol = np.zeros(tuple(b.stop - b.start for b in box), np.float32)
+    vol[at] = best
+    smooth = _smooth(vol, mask[box], cfg.smoothing_sigma)
     smooth[smooth < params.min_quality] = 0.0
     # a centre whose own samples were all dropped is no peak, whatever its neighbours
     peaks = (ndimage.maximum_filter(smooth, size=cfg.nms_window) == smooth) & (smooth > 0)
     peaks &= vol > 0
-    keep_rows = np.flatnonzero(peaks[index[:, 0], index[:, 1], index[:, 2]])
+    keep_rows = np.flatnonzero(peaks[at])
+    centre_smooth = smooth[at]
     dedup_rad = np.deg2rad(cfg.dedup_angle_deg)
     out: list[tuple[float, int, int]] = []
     for row in keep_rows:
-        factor = smooth[tuple(index[row])] / best[row]
+        factor = centre_smooth[row] / best[row]
         qs = q[row] * factor
         order = np.lexsort((np.arange(qs.shape[0]), -qs))
         kept: list[int] = []

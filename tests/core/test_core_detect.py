@@ -204,3 +204,41 @@ def test_smoothing_is_normalised_over_the_band():
                       DetectParams(min_quality=0.0, max_grasps=1000), cfg)
     # a constant field stays constant (no darkening at the band's edge)
     assert out and all(q == pytest.approx(0.8, abs=1e-5) for q, _, _ in out)
+
+
+def _full_grid_peaks(index, quality, mask, min_quality, cfg):
+    """Steps 2-3 of the post-processing on the whole 40^3 grid (the reference the cropped
+    filters of `postprocess` must reproduce): (smoothed score per row, peak rows)."""
+    from scipy import ndimage
+
+    best = quality.max(axis=1)
+    vol = np.zeros(mask.shape, np.float32)
+    vol[tuple(index.T)] = best
+    num = ndimage.gaussian_filter(vol, cfg.smoothing_sigma, mode="nearest")
+    den = ndimage.gaussian_filter(mask.astype(np.float32), cfg.smoothing_sigma, mode="nearest")
+    smooth = np.where(mask, num / np.maximum(den, 1e-6), 0.0).astype(np.float32)
+    smooth[smooth < min_quality] = 0.0
+    peaks = (ndimage.maximum_filter(smooth, size=cfg.nms_window) == smooth) & (smooth > 0)
+    peaks &= vol > 0
+    return smooth[tuple(index.T)], set(np.flatnonzero(peaks[tuple(index.T)]).tolist())
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_cropped_filters_equal_the_full_grid(seed):
+    """The filters run on the band's bounding box; bands that touch the grid's faces, sit
+    in a corner or fill a thin slab must give the full-grid scores and peaks exactly."""
+    rng = np.random.default_rng(seed)
+    cfg = InferenceConfig(smoothing_sigma=1.0, nms_window=4, dedup_angle_deg=0.0)
+    mask = np.zeros((40, 40, 40), bool)
+    lo = rng.integers(0, 30, 3) if seed % 2 else np.array([0, 0, rng.integers(0, 30)])
+    hi = np.minimum(lo + rng.integers(3, 40, 3), 40)
+    mask[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] = rng.random(tuple(hi - lo)) < 0.6
+    index = np.argwhere(mask)
+    quality = rng.random((len(index), 3)).astype(np.float32)
+    rot = np.tile(_quat_z(0.0), (len(index), 3, 1))
+    p = DetectParams(min_quality=0.3, max_grasps=100000)
+    out = postprocess(index, quality, rot, None, mask, p, cfg)
+    smooth, peaks = _full_grid_peaks(index, quality, mask, p.min_quality, cfg)
+    assert {row for _, row, _ in out} == peaks
+    for q, row, s in out:
+        assert q == float(quality[row, s] * (smooth[row] / quality[row].max()))
