@@ -277,7 +277,9 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False,
         improved = bool(np.isfinite(score) and score > best_acc)
         if improved:
             best_acc = float(score)
-        card = {"training_data": data_card, "train_config": to_dict(cfg),
+        # the card ships: the dataset by its folder name, as in data_card
+        card = {"training_data": data_card,
+                "train_config": dict(to_dict(cfg), dataset=data_card["dataset"]),
                 "metrics": {"epoch": epoch + 1, **{k: v for k, v in row.items()
                                                     if k not in ("epoch",)},
                             "best_val_acc": best_acc}}

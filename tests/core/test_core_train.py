@@ -46,6 +46,8 @@ def test_train_resume_equals_uninterrupted_and_exports(tiny_dataset, tmp_path, c
     assert m.card["training_data"]["manifest"]["format"] == "vgiga-dataset"
     # the card ships: folder names, no paths of the machine that trained it
     assert m.card["training_data"]["dataset"] == tiny_dataset.name
+    assert m.card["train_config"]["dataset"] == tiny_dataset.name
+    assert str(tiny_dataset.parent) not in json.dumps(m.card)
     assert m.card["exported_from"] == f"{part.name}/last"
     assert m.card["metrics"]["epoch"] == 2 and "val_acc" in m.card["metrics"]
     assert m.card["departures_from_paper"] and m.card["sha256"] == m.digest

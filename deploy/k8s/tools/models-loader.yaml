@@ -1,8 +1,8 @@
 # A pod that mounts the model volume writable, to fill it and to drop in new versions
 # (the server pods mount it read-only). Not part of `kubectl apply -k deploy/k8s`:
 #   kubectl apply -f deploy/k8s/tools/models-loader.yaml
-#   kubectl cp models/vgiga/2 vgiga-models-loader:/models/vgiga/.2.tmp
-#   kubectl exec vgiga-models-loader -- mv /models/vgiga/.2.tmp /models/vgiga/2
+#   kubectl cp /path/to/export/vgiga/4 vgiga-models-loader:/models/vgiga/.4.tmp
+#   kubectl exec vgiga-models-loader -- mv /models/vgiga/.4.tmp /models/vgiga/4
 #   kubectl delete pod vgiga-models-loader
 # It runs the service image (it has tar for `kubectl cp`) as the servers' user, so what it
 # writes is theirs to read.
