@@ -134,10 +134,17 @@ def test_an_existing_dataset_needs_resume_and_the_same_config(one_worker):
         generate(other, one_worker, workers=1, resume=True, progress=False)
 
 
+def _default_sigint() -> None:
+    # A shell starts background jobs with SIGINT ignored, and children inherit that:
+    # give the CLI the disposition a terminal user's command has, or Ctrl-C is a no-op.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def run_cli(args: list[str], quiet: bool = True) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "vgiga.cli", "generate", *args, *CLI]
                             + (["--quiet"] if quiet else []),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_sigint)
 
 
 def wait_for_scene(root: Path, proc: subprocess.Popen, timeout: float = 120) -> None:
@@ -168,9 +175,9 @@ def resumed(one_worker, tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("resume") / "data"
     proc = run_cli(["--grasps", str(3 * G), "--workers", "1", "--out", str(root)])
     wait_for_scene(root, proc)
-    # A scene takes ~1 s on a quiet machine: stop the worker first, so that the rest of
-    # the run cannot finish before the Ctrl-C lands; it resumes (and gets the parent's
-    # SIGTERM) only after the parent has seen the interrupt.
+    # Stop the worker first, so that the rest of the run cannot finish before the Ctrl-C
+    # lands however fast scenes are; it resumes (and gets the parent's SIGTERM) only after
+    # the parent has seen the interrupt.
     workers = worker_pids(proc.pid)
     for pid in workers:
         os.kill(pid, signal.SIGSTOP)
