@@ -3,21 +3,15 @@ evaluation's grasps.jsonl, checked on a hand-made file with known answers."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
-from pathlib import Path
 
 import pytest
-
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "grasp_failures.py"
+from scripts_loader import load_script
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location("grasp_failures", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)  # type: ignore[union-attr]
-    return mod
+    return load_script("grasp_failures")
 
 
 TOP_DOWN = [1.0, 0.0, 0.0, 0.0]  # 180 deg about x: the grasp's +z points straight down

@@ -3,21 +3,16 @@ the manifest holds no path of this machine (it is committed and ships in model c
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
+
+from scripts_loader import load_script
 
 from vgiga.dataset import read_dataset
 from vgiga.synthetic import write_dataset
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "merge_datasets.py"
-
 
 def _merge_module():
-    spec = importlib.util.spec_from_file_location("merge_datasets", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)  # type: ignore[union-attr]
-    return mod
+    return load_script("merge_datasets")
 
 
 def test_merge_sums_counts_and_records_relative_sources(tmp_path):
