@@ -5,7 +5,6 @@ is retried, and a broken user mesh stops the run before anything is written."""
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import re
@@ -175,17 +174,7 @@ def resumed(one_worker, tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("resume") / "data"
     proc = run_cli(["--grasps", str(3 * G), "--workers", "1", "--out", str(root)])
     wait_for_scene(root, proc)
-    # Stop the worker first, so that the rest of the run cannot finish before the Ctrl-C
-    # lands however fast scenes are; it resumes (and gets the parent's SIGTERM) only after
-    # the parent has seen the interrupt.
-    workers = worker_pids(proc.pid)
-    for pid in workers:
-        os.kill(pid, signal.SIGSTOP)
     proc.send_signal(signal.SIGINT)
-    time.sleep(1.0)
-    for pid in workers:
-        with contextlib.suppress(ProcessLookupError):
-            os.kill(pid, signal.SIGCONT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     manifest = json.loads((root / "manifest.json").read_text())
