@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-import hashlib
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -78,30 +78,33 @@ def test_detect_batch_equals_detect(versions, name):
 
 
 def test_same_answer_in_another_process(versions):
+    """Same request and seed in a fresh process: the same grasps (centres, samples,
+    order) with the same numbers up to float summation order (torch's thread count in
+    this test process may differ from the child's)."""
     m = versions["vgiga"]
-    p = DetectParams(num_samples=10, min_quality=0.0, seed=5)
-
-    def digest(res):
-        return hashlib.sha256(repr([(g.center, g.sample, round(g.quality, 5),
-                                     tuple(round(x, 5) for x in g.orientation))
-                                    for g in res.grasps]).encode()).hexdigest()
-
     path = Path(m.path)
     code = (
-        "import hashlib, sys; from pathlib import Path; import torch\n"
-        "from vgiga.checkpoint import save_random_checkpoint, load_model_version\n"
+        "import json; from pathlib import Path\n"
+        "from vgiga.checkpoint import load_model_version\n"
         "from vgiga.grasps import DetectParams, TsdfVolume\n"
         "from vgiga.synthetic import demo_tsdf\n"
         f"m = load_model_version(Path({str(path)!r}))\n"
         "r = m.detect(TsdfVolume(demo_tsdf()), DetectParams(num_samples=10, min_quality=0.0,"
         " seed=5))\n"
-        "print(hashlib.sha256(repr([(g.center, g.sample, round(g.quality, 5), tuple(round(x, 5)"
-        " for x in g.orientation)) for g in r.grasps]).encode()).hexdigest())\n"
+        "print(json.dumps([[g.center, g.sample, g.quality, g.orientation] for g in r.grasps]))\n"
     )
     fresh = load_model_version(path)  # the saved (unperturbed) weights, as the child sees
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.strip()
-    assert out == digest(fresh.detect(TsdfVolume(demo_tsdf()), p))
+    child = json.loads(out)
+    here = fresh.detect(TsdfVolume(demo_tsdf()), DetectParams(num_samples=10, min_quality=0.0,
+                                                               seed=5)).grasps
+    assert here and [(tuple(c), s) for c, s, _, _ in child] == [(g.center, g.sample)
+                                                                for g in here]
+    np.testing.assert_allclose([q for _, _, q, _ in child], [g.quality for g in here],
+                               atol=1e-5)
+    np.testing.assert_allclose([o for _, _, _, o in child], [g.orientation for g in here],
+                               atol=1e-5)
 
 
 def _spread(m, temperature):
