@@ -222,7 +222,7 @@ def main() -> int:
                         "first_failure": next((r["first_failure"] for r in rounds
                                                if r["first_failure"]), None)}
         results["eight_clients"] = eight
-        metrics = clients["rest-binary"]._t.http.get("/metrics").text  # type: ignore[union-attr]
+        metrics = clients["rest-binary"]._t.http.request("GET", "/metrics").text  # type: ignore[union-attr]
         results["server_batches"] = [ln for ln in metrics.splitlines()
                                      if ln.startswith(("vgiga_batch_size_sum",
                                                        "vgiga_batch_size_count"))]

@@ -3,7 +3,7 @@
 `Client(url, transport="rest" | "grpc")` gives typed results (`DetectResponse`, `Grasp`,
 ...) and typed exceptions (`InvalidRequest`, `NotFound`, `Unavailable`, ...) that are
 the same for both transports. Names are imported on first use, so that `vgiga --help`
-(which loads `vgiga_client.commands`) does not pay for grpc and httpx.
+(which loads `vgiga_client.commands`) does not pay for grpc.
 """
 
 from __future__ import annotations

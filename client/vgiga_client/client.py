@@ -1,4 +1,5 @@
-"""`Client`: one interface to the vgiga service over REST (httpx) or gRPC (grpcio).
+"""`Client`: one interface to the vgiga service over REST (`vgiga_client.http`, standard
+library) or gRPC (grpcio).
 
     from vgiga_client import Client
     with Client("http://localhost:8000") as c:          # or Client("grpc://localhost:50051")
@@ -18,14 +19,15 @@ import base64
 import io
 import json
 import time
+import urllib.parse
 from collections.abc import Callable
 from typing import Any, TypeVar
 
 import grpc
-import httpx
 import numpy as np
 
 from vgiga_client import errors
+from vgiga_client.http import HttpSession, Reply
 from vgiga_client.types import (
     DetectResponse,
     Grasp,
@@ -104,37 +106,35 @@ def _model_from_proto(m: vgiga_pb2.ModelInfo) -> ModelInfo:
         for v in m.versions])
 
 
+def _quote(name: str) -> str:
+    return urllib.parse.quote(name, safe="")
+
+
 class _Rest:
     def __init__(self, url: str, encoding: str, timeout: float) -> None:
         if encoding not in ("binary", "json"):
             raise ValueError(f"encoding must be 'binary' or 'json', got {encoding!r}")
         self.encoding = encoding
-        self.http = httpx.Client(base_url=url.rstrip("/"), timeout=timeout)
+        self.http = HttpSession(url, timeout)
 
     def close(self) -> None:
         self.http.close()
 
-    def _call(self, method: str, path: str, timeout: float | None = None,
-              **kw: Any) -> httpx.Response:
-        try:
-            # The server enforces the deadline and answers 504; the socket waits a little
-            # longer so that answer, not a local timeout, is what the caller sees.
-            extra = {} if timeout is None else {"timeout": timeout + 1.0}
-            r = self.http.request(method, path, **extra, **kw)
-        except httpx.TimeoutException as exc:
-            raise errors.DeadlineExceeded(f"no answer in time from {self.http.base_url}: {exc}",
-                                          code="deadline_exceeded") from None
-        except httpx.TransportError as exc:
-            raise errors.ConnectionFailed(f"cannot reach {self.http.base_url}: {exc}",
-                                          code="unavailable") from None
-        if r.status_code >= 400:
+    def _call(self, method: str, path: str, timeout: float | None = None, *,
+              body: bytes | None = None, params: dict[str, str] | None = None,
+              headers: dict[str, str] | None = None) -> Reply:
+        # The server enforces the deadline and answers 504; the socket waits a little
+        # longer so that answer, not a local timeout, is what the caller sees.
+        r = self.http.request(method, path, body=body, params=params, headers=headers,
+                              timeout=None if timeout is None else timeout + 1.0)
+        if r.status >= 400:
             raise self._error(r)
         return r
 
     @staticmethod
-    def _error(r: httpx.Response) -> errors.VgigaError:
-        code = errors.BY_HTTP_STATUS.get(r.status_code, "internal")
-        message, field, rid = f"HTTP {r.status_code}", None, r.headers.get("x-request-id")
+    def _error(r: Reply) -> errors.VgigaError:
+        code = errors.BY_HTTP_STATUS.get(r.status, "internal")
+        message, field, rid = f"HTTP {r.status}", None, r.headers.get("x-request-id")
         try:
             body = r.json()
         except ValueError:
@@ -143,8 +143,8 @@ class _Rest:
             e = body["error"]
             code, message, field = e.get("code", code), e.get("message", message), e.get("field")
             rid = body.get("request_id") or rid
-        elif r.text:
-            message = f"HTTP {r.status_code}: {r.text[:200]}"
+        elif r.content:
+            message = f"HTTP {r.status}: {r.text[:200]}"
         retry = r.headers.get("retry-after")
         cls = errors.BY_CODE.get(code, errors.ServerError)
         return cls(message, code=code, field=field, request_id=rid,
@@ -161,7 +161,9 @@ class _Rest:
         if self.encoding == "json":
             body = dict(fields, tsdf={"shape": list(grid.shape), "dtype": "float32",
                                       "data": base64.b64encode(grid.tobytes()).decode()})
-            r = self._call("POST", "/detect", timeout, json=body, headers=headers)
+            headers["Content-Type"] = "application/json"
+            r = self._call("POST", "/detect", timeout, body=json.dumps(body).encode(),
+                           headers=headers)
         else:
             buf = io.BytesIO()
             np.save(buf, grid, allow_pickle=False)
@@ -169,7 +171,7 @@ class _Rest:
                           else str(v).lower() if isinstance(v, bool) else str(v))
                       for k, v in fields.items()}
             headers["Content-Type"] = "application/x-npy"
-            r = self._call("POST", "/detect", timeout, content=buf.getvalue(), params=params,
+            r = self._call("POST", "/detect", timeout, body=buf.getvalue(), params=params,
                            headers=headers)
         return _response_from_json(r.json())
 
@@ -178,11 +180,11 @@ class _Rest:
         return ModelList([_model_from_json(m) for m in d["models"]], d.get("default_model"))
 
     def model(self, name: str) -> ModelInfo:
-        return _model_from_json(self._call("GET", f"/models/{name}").json())
+        return _model_from_json(self._call("GET", f"/models/{_quote(name)}").json())
 
     def reload(self, name: str, token: str | None) -> ReloadResult:
         headers = {"Authorization": f"Bearer {token}"} if token else {}
-        d = self._call("POST", f"/models/{name}/reload", headers=headers).json()
+        d = self._call("POST", f"/models/{_quote(name)}/reload", headers=headers).json()
         info = d.get("model")
         return ReloadResult(_model_from_json(info) if info and info.get("versions") else None,
                             [VersionChange(c["version"], c["status"], c.get("reason", ""))
@@ -190,8 +192,8 @@ class _Rest:
 
     def ready(self) -> bool:
         try:
-            return self.http.get("/readyz").status_code == 200
-        except httpx.TransportError:
+            return self.http.request("GET", "/readyz", timeout=2.0).status == 200
+        except errors.VgigaError:
             return False
 
 
