@@ -197,17 +197,19 @@ def main() -> int:
             factory, threads, per_call = configs[key]
             return run_clients(factory, threads, seconds)["throughput"] * per_call
 
-        # Find the best in-process configuration, then alternate it with the service in
-        # each round, so that each ratio compares phases seconds apart.
+        # Find the best in-process configuration, then alternate it with the service:
+        # every service round sits between two in-process rounds and is compared with
+        # their mean, so that a drift of the machine's speed (this VM's phases differ by up
+        # to 1.6x within a minute) does not read as a loss or a gain of the service.
         scan = {k: inproc_rate(k, a.seconds / 3) for k in configs}
         best_key = max(scan, key=scan.get)
-        bases: list[float] = []
+        bases: list[float] = [inproc_rate(best_key, a.seconds)]
         many: dict[str, list[dict]] = {k: [] for k in TRANSPORTS}
         for _ in range(a.rounds):
+            done = {k: run_clients(service_factory(k), 8, a.seconds) for k in TRANSPORTS}
             bases.append(inproc_rate(best_key, a.seconds))
-            for k in TRANSPORTS:
-                r = run_clients(service_factory(k), 8, a.seconds)
-                r["ratio"] = r["throughput"] / bases[-1]
+            for k, r in done.items():
+                r["ratio"] = r["throughput"] / statistics.mean(bases[-2:])
                 many[k].append(r)
         best = {"scan": scan, "best_config": best_key, "rounds": bases,
                 "median": statistics.median(bases)}
@@ -248,8 +250,8 @@ def main() -> int:
           + ", ".join(f"{k} {v:.2f}" for k, v in best["scan"].items())
           + f"; best: {best_key}, per round: "
           + ", ".join(f"{v:.2f}" for v in best["rounds"]))
-    print(f"\neight clients ({a.rounds} rounds of {a.seconds:g} s, each after an in-process "
-          f"round of {best_key}; medians)")
+    print(f"\neight clients ({a.rounds} rounds of {a.seconds:g} s, each between two in-process "
+          f"rounds of {best_key}; medians)")
     print(f"{'path':<12} {'req/s':>8} {'p50 ms':>9} {'p99 ms':>9} {'failed':>7} "
           f"{'/ in-process':>13}")
     for k, v in eight.items():
