@@ -21,7 +21,10 @@ class Settings:
     # request ~1.6x slower and did not raise throughput; requests that arrive together
     # are batched through the encoder by the one worker instead.
     workers: int = 1
-    max_batch: int = 8  # VGIGA_MAX_BATCH: requests per encoder pass
+    # VGIGA_MAX_BATCH: requests per encoder pass. 3, measured on the 2-core machine:
+    # batches of 2-3 give 1.04-1.08x the per-request throughput of single requests in
+    # both fast and slow phases of the VM, batches of 4-8 0.91x in fast ones (docs/api.md).
+    max_batch: int = 3
     batch_delay_ms: float = 0.0  # VGIGA_BATCH_DELAY_MS: wait for a fuller batch
     max_queue: int = 64  # VGIGA_MAX_QUEUE: queued requests before 503 / UNAVAILABLE
     max_body_bytes: int = 2 * 1024 * 1024  # VGIGA_MAX_BODY_BYTES (also gRPC message cap)
