@@ -33,6 +33,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "(default 1, as GIGA)")
     p.add_argument("--max-steps-per-epoch", type=int, default=None,
                    help="cap on optimiser steps per epoch (smoke runs)")
+    p.add_argument("--init", default=None, metavar="MODEL_DIR",
+                   help="start from the weights of this model version directory (e.g. "
+                        "models/vgiga/3; same registry model) instead of a fresh "
+                        "initialisation: fine-tuning; epoch 0 of metrics.csv is its "
+                        "validation on this run's split")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="model config override, e.g. --set kl_weight=0.01 (repeatable)")
 

@@ -37,7 +37,7 @@ from tqdm import tqdm
 from vgiga.checkpoint import CheckpointConfig, export_model
 from vgiga.config import ConfigError, ModelConfig, TrainConfig, from_dict, to_dict
 from vgiga.dataset import GraspDataset, SceneGroupDataset, read_dataset, split_rows
-from vgiga.models import GraspModel, build_model, default_config
+from vgiga.models import GraspModel, UnknownModelError, build_model, default_config
 
 STATE = "trainer_state.json"
 OPTIM = "optimizer.safetensors"
@@ -108,13 +108,13 @@ def _load_optimizer(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor]
 
 
 def evaluate(model: GraspModel, loader: DataLoader, device: torch.device, seed: int,
-             epoch: int) -> dict[str, float]:
+             epoch: int, stream: int = 2) -> dict[str, float]:
     """Validation: mean loss terms and the quality's accuracy / precision / recall."""
     model.eval()
     conf = Confusion()
     sums: dict[str, float] = {}
     n = 0
-    gen = _generator(device, seed, epoch, 2)
+    gen = _generator(device, seed, epoch, stream)
     with torch.no_grad():
         for batch in loader:
             batch = _to(batch, device)
@@ -203,6 +203,9 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False,
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     rows: list[dict[str, Any]] = []
     best_acc = -1.0
+    init_card = _init_provenance(cfg, out, resume)
+    if cfg.init and not resume:
+        _load_init_weights(model, Path(cfg.init), device)
     if resume:
         state = json.loads((out / "last" / STATE).read_text())
         weights = load_file(str(out / "last" / "model.safetensors"))
@@ -232,10 +235,35 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False,
         "train_grasp_points": int(train_rows.size), "val_grasp_points": int(val_rows.size),
         "train_positives": int(arrays.label[train_rows].sum()),
     }
+
+    def card_for(row: dict[str, Any]) -> dict[str, Any]:
+        # the card ships: the dataset by its folder name, as in data_card
+        c: dict[str, Any] = {
+            "training_data": data_card,
+            "train_config": dict(to_dict(cfg), dataset=data_card["dataset"],
+                                 init=init_card["model"] if init_card else None),
+            "metrics": {"epoch": row["epoch"], **{k: v for k, v in row.items()
+                                                 if k != "epoch"}, "best_val_acc": best_acc}}
+        if init_card:
+            c["initialised_from"] = init_card
+        return c
+
     pin = device.type == "cuda"
     val_loader = DataLoader(val_ds, batch_size=cfg.batch_size, shuffle=False,
                             num_workers=cfg.num_workers, pin_memory=pin)
     drop_last = len(train_ds) >= cfg.batch_size
+    if cfg.init and not resume and len(val_ds):
+        # epoch 0: the initial weights on this run's validation split; they stay `best`
+        # unless an epoch beats them
+        row0: dict[str, Any] = {"epoch": 0, "steps": 0}
+        row0.update(evaluate(model, val_loader, device, cfg.seed, 0, stream=3))
+        rows.append(row0)
+        best_acc = float(row0["val_acc"])
+        export_model(model, CheckpointConfig(cfg.model), out / "best",
+                     {**card_for(row0), "name": out.name, "version": "epoch-0"})
+        _write_metrics(rows, out / "metrics.csv")
+        if progress:
+            print(f"epoch 0 (initial weights): val_acc {best_acc:.4f}", flush=True)
     model.train()
     for epoch in range(start_epoch, cfg.epochs):
         t0 = time.time()
@@ -277,12 +305,7 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False,
         improved = bool(np.isfinite(score) and score > best_acc)
         if improved:
             best_acc = float(score)
-        # the card ships: the dataset by its folder name, as in data_card
-        card = {"training_data": data_card,
-                "train_config": dict(to_dict(cfg), dataset=data_card["dataset"]),
-                "metrics": {"epoch": epoch + 1, **{k: v for k, v in row.items()
-                                                    if k not in ("epoch",)},
-                            "best_val_acc": best_acc}}
+        card = card_for(row)
         ckpt = CheckpointConfig(cfg.model)
         tensors, groups = _optimizer_tensors(opt)
         state = {"epoch": epoch + 1, "best_val_acc": best_acc, "param_groups": groups}
@@ -305,6 +328,48 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False,
     return rows
 
 
+INIT = "init.json"
+
+
+def _init_provenance(cfg: TrainConfig, out: Path, resume: bool) -> dict[str, Any] | None:
+    """Where the initial weights came from (recorded in every card of the run): the
+    init model's name/version, digest and training data. Kept in RUN_DIR/init.json so a
+    resumed run does not need the init directory any more."""
+    if not cfg.init:
+        return None
+    if resume and (out / INIT).is_file():
+        return json.loads((out / INIT).read_text())
+    src = Path(cfg.init)
+    if not (src / "config.json").is_file():
+        raise FileNotFoundError(f"--init {src}: not a model version directory (no "
+                                f"config.json)")
+    from vgiga.checkpoint import CARD_JSON, sha256_file
+
+    card = json.loads((src / CARD_JSON).read_text()) if (src / CARD_JSON).is_file() else {}
+    prov = {"model": f"{src.resolve().parent.name}/{src.resolve().name}",
+            "sha256": sha256_file(src / "model.safetensors"),
+            "training_data": card.get("training_data"),
+            "train_config": card.get("train_config"),
+            "initialised_from": card.get("initialised_from")}
+    out.mkdir(parents=True, exist_ok=True)
+    _atomic_text(out / INIT, json.dumps(prov, indent=2) + "\n")
+    return prov
+
+
+def _load_init_weights(model: GraspModel, src: Path, device: torch.device) -> None:
+    from vgiga.checkpoint import load_model_version
+
+    init = load_model_version(src)
+    if init.checkpoint_config.model.name != model.cfg.name:
+        raise ConfigError(f"--init {src}: holds a {init.checkpoint_config.model.name!r} "
+                          f"model, this run trains {model.cfg.name!r}")
+    try:
+        model.load_state_dict({k: v.to(device) for k, v in init.model.state_dict().items()})
+    except RuntimeError as exc:
+        raise ConfigError(f"--init {src}: its weights do not fit this run's model config "
+                          f"(a --set changed the architecture?): {exc}") from exc
+
+
 def _parse_overrides(items: list[str]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for item in items:
@@ -321,6 +386,20 @@ def _parse_overrides(items: list[str]) -> dict[str, Any]:
 def build_train_config(args: Any) -> TrainConfig:
     """TrainConfig from the CLI arguments (unset flags keep the defaults)."""
     mcfg = default_config(args.model)
+    init = getattr(args, "init", None)
+    if init:
+        # the init's own model config (its architecture), unless --set changes it
+        cfg_file = Path(init) / "config.json"
+        if not cfg_file.is_file():
+            raise FileNotFoundError(f"--init {init}: not a model version directory (no "
+                                    f"config.json)")
+        try:
+            mcfg = CheckpointConfig.from_json(json.loads(cfg_file.read_text())).model
+        except (json.JSONDecodeError, UnknownModelError) as exc:
+            raise ConfigError(f"--init {cfg_file}: {exc}") from exc
+        if mcfg.name != args.model:
+            raise ConfigError(f"--init {init}: holds a {mcfg.name!r} model, --model is "
+                              f"{args.model!r}")
     overrides = _parse_overrides(args.set)
     if overrides:
         mcfg = from_dict(ModelConfig, {**to_dict(mcfg), **overrides})
@@ -329,7 +408,7 @@ def build_train_config(args: Any) -> TrainConfig:
               "seed": args.seed, "val_fraction": args.val_fraction,
               "selection": args.selection, "device": args.device,
               "max_steps_per_epoch": args.max_steps_per_epoch,
-              "grasps_per_item": args.grasps_per_item}
+              "grasps_per_item": args.grasps_per_item, "init": init}
     cfg = dataclasses.replace(base, **{k: v for k, v in fields.items() if v is not None},
                               augment=bool(args.augment))
     cfg.validate()
@@ -343,11 +422,18 @@ def train_command(args: Any) -> int:
     from vgiga.models import UnknownModelError
 
     try:
-        cfg = build_train_config(args)
         if args.resume:
-            saved = from_dict(TrainConfig, json.loads(
-                (Path(args.out) / "train_config.json").read_text()))
+            # the run's own config (only --epochs may change); the --init directory is
+            # not needed any more (its provenance is in RUN_DIR/init.json)
+            saved_path = Path(args.out) / "train_config.json"
+            if not saved_path.is_file():
+                raise FileNotFoundError(f"{args.out}: nothing to resume (no "
+                                        f"train_config.json); start without --resume")
+            saved = from_dict(TrainConfig, json.loads(saved_path.read_text()))
             cfg = dataclasses.replace(saved, epochs=args.epochs or saved.epochs)
+            cfg.validate()
+        else:
+            cfg = build_train_config(args)
         train(cfg, Path(args.out), resume=args.resume)
     except (ConfigError, UnknownModelError, DatasetError, FileExistsError,
             FileNotFoundError) as exc:

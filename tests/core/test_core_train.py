@@ -83,3 +83,55 @@ def test_other_models_train_through_the_cli(tiny_dataset, tmp_path, model):
                  str(tmp_path / model), "--epochs", "1", "--batch-size", "2", "--augment",
                  "--grasps-per-item", "3", "--max-steps-per-epoch", "2", *SMALL]) == 0
     load_model_version(tmp_path / model / "last").verify()
+
+
+def test_train_init_fine_tunes_from_a_model_version(tiny_dataset, tmp_path, capsys):
+    base, tuned = tmp_path / "base", tmp_path / "tuned"
+    assert _train(tiny_dataset, base, "--epochs", "1") == 0
+    repo = tmp_path / "models"
+    assert main(["export", str(base), "--repo", str(repo), "--name", "vg", "--version",
+                 "1"]) == 0
+    init = repo / "vg" / "1"
+    # the architecture comes from the init's config: no --set needed (or allowed to clash)
+    assert main(["train", "--dataset", str(tiny_dataset), "--model", "vgiga", "--out",
+                 str(tuned), "--batch-size", "8", "--max-steps-per-epoch", "2",
+                 "--epochs", "1", "--lr", "1e-9", "--init", str(init)]) == 0
+    with open(tuned / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["epoch"] for r in rows] == ["0", "1"] and rows[0]["steps"] == "0"
+    assert rows[0]["val_acc"] != "" and rows[0].get("train_loss_all", "") == ""
+    # epoch 0 is the init's weights, bit for bit; a near-zero lr barely moves them
+    a = load_file(str(init / "model.safetensors"))
+    b = load_file(str(tuned / "last" / "model.safetensors"))
+    assert max(float((a[k] - b[k]).abs().max()) for k in a) < 1e-5
+    m = load_model_version(tuned / "best")
+    src = load_model_version(init)
+    assert m.card["initialised_from"]["model"] == "vg/1"
+    assert m.card["initialised_from"]["sha256"] == src.digest
+    assert m.card["initialised_from"]["training_data"] == src.card["training_data"]
+    assert m.card["train_config"]["init"] == "vg/1"
+    assert str(tmp_path) not in json.dumps(m.card)
+    if m.card["metrics"]["epoch"] == 0:
+        assert m.digest == src.digest
+    # resume keeps the provenance without re-reading the init directory
+    import shutil
+    shutil.rmtree(repo)
+    assert main(["train", "--dataset", str(tiny_dataset), "--model", "vgiga", "--out",
+                 str(tuned), "--batch-size", "8", "--max-steps-per-epoch", "2",
+                 "--epochs", "2", "--lr", "1e-9", "--init", str(init), "--resume"]) == 0
+    assert load_model_version(tuned / "last").card["initialised_from"]["model"] == "vg/1"
+
+
+def test_train_init_refuses_a_wrong_model_or_directory(tiny_dataset, tmp_path, capsys):
+    base = tmp_path / "base"
+    assert _train(tiny_dataset, base, "--epochs", "1") == 0
+    assert main(["train", "--dataset", str(tiny_dataset), "--model", "giga", "--out",
+                 str(tmp_path / "g"), "--init", str(base / "best")]) == 2
+    assert "holds a 'vgiga' model" in capsys.readouterr().err
+    assert main(["train", "--dataset", str(tiny_dataset), "--model", "vgiga", "--out",
+                 str(tmp_path / "h"), "--init", str(tmp_path)]) == 2
+    assert "not a model version directory" in capsys.readouterr().err
+    assert main(["train", "--dataset", str(tiny_dataset), "--model", "vgiga", "--out",
+                 str(tmp_path / "i"), "--init", str(base / "best"), "--max-steps-per-epoch",
+                 "1", "--set", "c_dim=16"]) == 2
+    assert "do not fit" in capsys.readouterr().err
