@@ -125,6 +125,9 @@ def render_card_md(card: dict[str, Any]) -> str:
         lines += ["## Validation accuracy", "", str(card["val_acc_definition"]), ""]
     if card.get("metrics"):
         lines += ["## Metrics", "", "```json", json.dumps(card["metrics"], indent=2), "```", ""]
+    if card.get("quality_calibration"):
+        lines += ["## Quality calibration", "", "```json",
+                  json.dumps(card["quality_calibration"], indent=2), "```", ""]
     if card.get("training_data"):
         lines += ["## Training data", "", "```json",
                   json.dumps(card["training_data"], indent=2), "```", ""]

@@ -1,4 +1,4 @@
-"""`vgiga train` and `vgiga export` (argparse only; handlers imported when run)."""
+"""`vgiga train`, `vgiga export`, `vgiga calibrate` (argparse only; handlers imported when run)."""
 
 from __future__ import annotations
 
@@ -51,3 +51,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--version", required=True, help="version (directory name, e.g. 1)")
     e.add_argument("--which", choices=("best", "last"), default="best",
                    help="the best-validation-accuracy checkpoint or the last epoch's")
+
+    c = add_command(
+        sub, "calibrate", handler="vgiga.calibrate:calibrate_command", extra="core",
+        help="fit a model version's quality calibration on its own validation split and "
+             "write it as a new version (same weights)",
+    )
+    c.add_argument("model_dir", help="model version directory, e.g. runs/vgiga-cvae/best")
+    c.add_argument("--dataset", required=True,
+                   help="the dataset the model was trained on (its card names the folder)")
+    c.add_argument("--out", required=True, help="new model version directory, e.g. "
+                                                "models/vgiga-cvae/5")
+    c.add_argument("--selection", default=None,
+                   help="dataset selection (default: the card's train_config)")
+    c.add_argument("--val-fraction", type=float, default=None,
+                   help="validation share of the run's split (default: the card's)")
+    c.add_argument("--seed", type=int, default=None,
+                   help="seed of the run's split (default: the card's)")
+    c.add_argument("--num-samples", type=int, default=10,
+                   help="latent samples per centre, as detect's default (10)")
+    c.add_argument("--temperature", type=float, default=1.0,
+                   help="latent temperature, as detect's default (1)")

@@ -8,6 +8,7 @@ Unknown keys fail loudly, and so does a value of the wrong type.
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -161,6 +162,11 @@ class InferenceConfig:
     width_max_m: float = 0.07
     dedup_angle_deg: float = 10.0  # samples at one centre closer than this are one grasp
     num_threads: int = 0  # torch intra-op threads for detect; 0 = leave torch's setting
+    # quality calibration (`vgiga calibrate`, Platt scaling fitted on the run's validation
+    # split): every sample's quality q becomes sigmoid(scale * logit(q) + bias) before
+    # post-processing, so min_quality means the same for every model; 1, 0 = identity
+    quality_logit_scale: float = 1.0
+    quality_logit_bias: float = 0.0
 
     def validate(self) -> None:
         if not 0.0 <= self.tsdf_mask_threshold <= 1.0:
@@ -172,6 +178,10 @@ class InferenceConfig:
             raise ConfigError("InferenceConfig: need 0 <= width_min_m <= width_max_m")
         if self.dedup_angle_deg < 0:
             raise ConfigError("InferenceConfig.dedup_angle_deg must be >= 0")
+        if not (math.isfinite(self.quality_logit_scale) and self.quality_logit_scale > 0
+                and math.isfinite(self.quality_logit_bias)):
+            raise ConfigError("InferenceConfig: quality_logit_scale must be finite and > 0 "
+                              "(a calibration keeps the ranking), quality_logit_bias finite")
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,10 @@ samples per centre):
    better one at the same centre (modulo the gripper flip) is a duplicate;
 5. rank by quality (ties: centre index, then sample), keep `max_grasps`.
 
+Before step 1, a calibrated model (`vgiga calibrate`) maps every sample's quality through
+its config's Platt scaling, sigmoid(a * logit(q) + b), a > 0 (the order of the samples is
+kept; min_quality then reads as a validated success probability).
+
 Frames: the grid's axes are the caller's axes; position = origin + (i + 0.5) * voxel
 size. The network sees normalised coordinates only, so a voxel size other than the
 training one (0.0075 m) means the scene is read as a scaled copy of a training scene:
@@ -27,6 +31,7 @@ bounds of the config (metres at 0.0075 m) scale the same way.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -183,6 +188,21 @@ def postprocess(
     return out[: params.max_grasps]
 
 
+def calibrate_quality(q: torch.Tensor, scale: float, bias: float) -> torch.Tensor:
+    """sigmoid(scale * logit(q) + bias), with q clipped away from 0 and 1 first."""
+    eps = 1e-6
+    q = q.clamp(eps, 1.0 - eps)
+    return torch.sigmoid(scale * torch.log(q / (1.0 - q)) + bias)
+
+
+def calibrated(samples, cfg: InferenceConfig):
+    """`samples` with the config's quality calibration applied (identity: unchanged)."""
+    if cfg.quality_logit_scale == 1.0 and cfg.quality_logit_bias == 0.0:
+        return samples
+    return dataclasses.replace(samples, quality=calibrate_quality(
+        samples.quality, cfg.quality_logit_scale, cfg.quality_logit_bias))
+
+
 class Detector:
     """Inference for one loaded model. Thread-safe: no mutable state, local generators.
 
@@ -270,8 +290,9 @@ class Detector:
         eps = None
         if self.model.stochastic:
             eps = parallel_normal((len(index), n, self.model.cfg.latent_dim), int(params.seed))
-        return self.model.sample_grasps(points, feats, n, float(params.temperature), None,
-                                        factored=self.factored, eps=eps)
+        out = self.model.sample_grasps(points, feats, n, float(params.temperature), None,
+                                       factored=self.factored, eps=eps)
+        return calibrated(out, self.cfg)
 
     def mesh(self, planes: torch.Tensor, vol: TsdfVolume) -> Mesh | None:
         """Marching cubes (level: occupancy 0.5) of the occupancy head at the voxel

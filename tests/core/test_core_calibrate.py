@@ -1,0 +1,89 @@
+"""`vgiga calibrate`: Platt scaling of the quality on the run's own validation split."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from vgiga.calibrate import apply_platt, calibration_figures, fit_platt
+from vgiga.checkpoint import load_model_version
+from vgiga.cli import main
+from vgiga.config import ConfigError
+from vgiga.grasps import DetectParams, TsdfVolume
+from vgiga.inference import calibrate_quality
+from vgiga.synthetic import demo_tsdf
+
+SMALL = ["--set", "c_dim=8", "--set", "unet_start_filters=8", "--set", "hidden=16"]
+
+
+def test_fit_platt_recovers_known_parameters():
+    rng = np.random.default_rng(0)
+    x = rng.normal(0, 2, 20000)
+    scores = 1 / (1 + np.exp(-x))
+    labels = rng.random(x.size) < 1 / (1 + np.exp(-(0.5 * x + 1.2)))
+    a, b = fit_platt(scores, labels)
+    assert a == pytest.approx(0.5, abs=0.05) and b == pytest.approx(1.2, abs=0.08)
+    before, after = (calibration_figures(scores, labels),
+                     calibration_figures(apply_platt(scores, a, b), labels))
+    assert after["log_loss"] < before["log_loss"] and after["brier"] < before["brier"]
+
+
+def test_fit_platt_refuses_one_class_and_anti_ranking():
+    with pytest.raises(ConfigError, match="both labels"):
+        fit_platt(np.full(10, 0.3), np.zeros(10))
+    s = np.linspace(0.05, 0.95, 200)
+    with pytest.raises(ConfigError, match="needs > 0"):
+        fit_platt(s, s < 0.5)
+
+
+def test_calibrate_quality_is_monotone_and_identity_at_1_0():
+    q = torch.linspace(0.001, 0.999, 101)
+    assert torch.allclose(calibrate_quality(q, 1.0, 0.0), q, atol=1e-6)
+    c = calibrate_quality(q, 2.0, 1.0)
+    assert bool((c[1:] > c[:-1]).all())
+
+
+def test_calibrate_writes_a_calibrated_version_with_the_same_weights(tiny_dataset, tmp_path,
+                                                                     capsys):
+    run = tmp_path / "run"
+    assert main(["train", "--dataset", str(tiny_dataset), "--model", "vgiga", "--out",
+                 str(run), "--batch-size", "8", "--epochs", "6", "--lr", "1e-3",
+                 "--val-fraction", "0.25", *SMALL]) == 0
+    out = tmp_path / "models" / "vg" / "2"
+    assert main(["calibrate", str(run / "best"), "--dataset", str(tiny_dataset), "--out",
+                 str(out), "--num-samples", "4"]) == 0
+    assert "wrote" in capsys.readouterr().out
+    src, cal = load_model_version(run / "best"), load_model_version(out)
+    assert cal.digest == src.digest  # same weights
+    entry = cal.card["quality_calibration"]
+    a, b = entry["scale"], entry["bias"]
+    assert cal.checkpoint_config.inference.quality_logit_scale == a > 0
+    assert cal.checkpoint_config.inference.quality_logit_bias == b
+    assert entry["fit_on"]["dataset"] == tiny_dataset.name
+    assert entry["fit_on"]["grasp_points"] > 0 and entry["calibrated_from"] == "run/best"
+    assert entry["after"]["log_loss"] <= entry["before"]["log_loss"] + 1e-9
+    assert str(tmp_path) not in json.dumps(cal.card)
+    assert "Quality calibration" in (out / "model_card.md").read_text()
+    # detect applies it: each raw sample quality maps through sigmoid(a logit(q) + b)
+    vol = TsdfVolume(demo_tsdf())
+    params = DetectParams(num_samples=4, min_quality=0.0, max_grasps=1024, seed=3)
+    raw, idx = src.detector.raw_samples(vol, params)
+    got, idx2 = cal.detector.raw_samples(vol, params)
+    assert np.array_equal(idx, idx2)
+    assert torch.allclose(got.quality, calibrate_quality(raw.quality, a, b), atol=1e-6)
+    # a version is written once; the split is only defined on the model's own data
+    assert main(["calibrate", str(run / "best"), "--dataset", str(tiny_dataset), "--out",
+                 str(out)]) == 2
+    assert "written once" in capsys.readouterr().err
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "manifest.json").write_text((tiny_dataset / "manifest.json").read_text())
+    for p in (tiny_dataset / "scenes").iterdir():
+        (other / "scenes").mkdir(exist_ok=True)
+        (other / "scenes" / p.name).write_bytes(p.read_bytes())
+    assert main(["calibrate", str(run / "best"), "--dataset", str(other), "--out",
+                 str(tmp_path / "x")]) == 2
+    assert "was trained on dataset" in capsys.readouterr().err
