@@ -70,22 +70,40 @@ def _logit(p: np.ndarray) -> np.ndarray:
 
 def fit_platt(scores: np.ndarray, labels: np.ndarray, l2: float = 1e-4,
               iters: int = 100) -> tuple[float, float]:
-    """Maximum-likelihood (a, b) of P(label) = sigmoid(a * logit(score) + b), Newton's
-    method with a tiny ridge on a (so separable data stays finite)."""
+    """Maximum-likelihood (a, b) of P(label) = sigmoid(a * logit(score) + b): Newton's
+    method with a backtracking line search on the (tiny-ridge) log loss, from the
+    identity (1, 0), so steps never increase the loss and separable data stays finite."""
     x = _logit(np.asarray(scores, np.float64))
     y = np.asarray(labels, np.float64)
     if x.size < 2 or y.min() == y.max():
         raise ConfigError("calibration needs validation grasp points of both labels "
                           f"(got {int(y.sum())} positive of {y.size})")
-    w = np.array([1.0, 0.0])
     design = np.stack([x, np.ones_like(x)], 1)
+
+    def loss(w: np.ndarray) -> float:
+        z = design @ w
+        # log(1 + e^z) - y z, stably
+        return float(np.mean(np.logaddexp(0.0, z) - y * z) + 0.5 * l2 * w[0] ** 2)
+
+    w = np.array([1.0, 0.0])
+    cur = loss(w)
     for _ in range(iters):
-        p = 1 / (1 + np.exp(-(design @ w)))
+        p = 0.5 * (1.0 + np.tanh(0.5 * (design @ w)))
         grad = design.T @ (p - y) / y.size + np.array([l2 * w[0], 0.0])
-        hess = (design.T * (p * (1 - p))) @ design / y.size + np.diag([l2, 1e-12])
+        hess = (design.T * (p * (1 - p))) @ design / y.size + np.diag([l2, 1e-9])
         step = np.linalg.solve(hess, grad)
-        w -= step
-        if np.abs(step).max() < 1e-10:
+        t = 1.0
+        while t > 1e-8:
+            cand = w - t * step
+            new = loss(cand)
+            if new <= cur:
+                break
+            t *= 0.5
+        else:
+            break
+        converged = abs(cur - new) < 1e-12
+        w, cur = cand, new
+        if converged:
             break
     if not (np.all(np.isfinite(w)) and w[0] > 0):
         raise ConfigError(f"calibration fit gave scale {w[0]:.4g} (needs > 0: the model's "
@@ -94,7 +112,8 @@ def fit_platt(scores: np.ndarray, labels: np.ndarray, l2: float = 1e-4,
 
 
 def apply_platt(scores: np.ndarray, a: float, b: float) -> np.ndarray:
-    return 1 / (1 + np.exp(-(a * _logit(np.asarray(scores, np.float64)) + b)))
+    z = a * _logit(np.asarray(scores, np.float64)) + b
+    return 0.5 * (1.0 + np.tanh(0.5 * z))
 
 
 def calibration_figures(scores: np.ndarray, labels: np.ndarray) -> dict[str, float]:

@@ -31,6 +31,22 @@ def test_fit_platt_recovers_known_parameters():
     assert after["log_loss"] < before["log_loss"] and after["brier"] < before["brier"]
 
 
+def test_fit_platt_is_stable_on_a_conservative_saturated_score():
+    # vgiga-cvae-like: the score reads ~e^-3 of the odds, and many scores are exactly 0
+    # (a plain Newton iteration from (1, 0) diverged on such data)
+    rng = np.random.default_rng(1)
+    x = rng.normal(0, 2, 8000)
+    labels = rng.random(x.size) < 1 / (1 + np.exp(-x))
+    scores = 1 / (1 + np.exp(-(x - 3.0)))
+    zero = rng.random(x.size) < 0.3
+    scores[zero], labels[zero] = 0.0, False
+    a, b = fit_platt(scores, labels)
+    assert np.isfinite([a, b]).all() and 0.5 < a < 2.0 and 1.5 < b < 4.5
+    after = calibration_figures(apply_platt(scores, a, b), labels)
+    assert after["log_loss"] < calibration_figures(scores, labels)["log_loss"]
+    assert after["recall"] > 0.7
+
+
 def test_fit_platt_refuses_one_class_and_anti_ranking():
     with pytest.raises(ConfigError, match="both labels"):
         fit_platt(np.full(10, 0.3), np.zeros(10))
