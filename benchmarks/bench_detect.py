@@ -1,6 +1,6 @@
 """Detect latency of the model core on this machine's CPU.
 
-    python benchmarks/bench_detect.py [--model models/vgiga/3] [--tsdf scene.npz]
+    python benchmarks/bench_detect.py [--model models/vgiga/4] [--tsdf scene.npz]
                                       [--repeats 30] [--threads N]
 
 Prints, for one TSDF and n = 1, 10, 32 latent samples per centre: p50 / p90 of the

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Rebuild the shipped checkpoints and the numbers of docs/results.md from nothing:
-# datasets -> training -> model repository -> clutter-removal benchmark.
+# datasets -> training (version 3) -> fine-tuning on fresh data + calibration (version 4)
+# -> model repository -> clutter-removal benchmark -> diversity.
 # DATA and RUNS default to folders outside the repository (datasets are not committed).
 # Times are for this project's 2-core CPU machines; everything is seeded.
 set -euo pipefail
@@ -38,31 +39,61 @@ for m in vgiga giga vgiga-cvae; do
       --epochs "$EPOCHS" --batch-size 2 --grasps-per-item 32 --lr 5e-4 --augment --seed 0
 done
 
-# 3. Model repository (best epoch by validation accuracy).
+# 3. Version 3 (best epoch by validation accuracy), the start of version 4.
 for m in vgiga giga vgiga-cvae; do
   vgiga export "$RUNS/$m" --repo models --name "$m" --version 3
 done
-echo vgiga > models/default
 
-# 4. Clutter-removal benchmark, all models on identical scenes (test object sets).
-vgiga serve --models models --host 127.0.0.1 --http-port 8765 --grpc-port 8766 &
+# 4. Version 4: fresh data (seeds 9 and 10), the three models fine-tuned from version 3 on
+#    it with the same settings (lr 2e-4; epoch 0 of each run is version 3 on the new
+#    validation split), then vgiga-cvae's quality calibrated on that split.
+vgiga generate --scene pile   --grasps 48000 --seed 9  --workers 2 --out "$DATA/pile9"
+vgiga generate --scene packed --grasps 48000 --seed 9  --workers 2 --out "$DATA/packed9"
+vgiga generate --scene pile   --grasps 18000 --seed 10 --workers 2 --out "$DATA/pile10"
+vgiga generate --scene packed --grasps 18000 --seed 10 --workers 2 --out "$DATA/packed10"
+for d in pile9 packed9 pile10 packed10; do vgiga balance "$DATA/$d"; done
+python scripts/merge_datasets.py --out "$DATA/mixed9" pile9="$DATA/pile9" \
+    packed9="$DATA/packed9" pile10="$DATA/pile10" packed10="$DATA/packed10"
+for m in vgiga giga vgiga-cvae; do
+  vgiga train --dataset "$DATA/mixed9" --selection balanced --model "$m" --init "models/$m/3" \
+      --out "$RUNS/ft/$m" --epochs "$EPOCHS" --batch-size 2 --grasps-per-item 32 --lr 2e-4 \
+      --augment --seed 0
+done
+for m in vgiga giga; do
+  vgiga export "$RUNS/ft/$m" --repo models --name "$m" --version 4
+done
+vgiga calibrate "$RUNS/ft/vgiga-cvae/best" --dataset "$DATA/mixed9" --out models/vgiga-cvae/4
+rm -rf models/vgiga/3 models/giga/3 models/vgiga-cvae/3  # the shipped repository: version 4
+echo vgiga > models/default
+# the benchmark also runs the uncalibrated vgiga-cvae (same weights), from a copy
+EVAL_REPO="$RUNS/eval-repo"
+rm -rf "$EVAL_REPO" && cp -r models "$EVAL_REPO"
+vgiga export "$RUNS/ft/vgiga-cvae" --repo "$EVAL_REPO" --name vgiga-cvae-uncal --version 4
+
+# 5. Clutter-removal benchmark, all models on identical scenes (test object sets).
+vgiga serve --models "$EVAL_REPO" --host 127.0.0.1 --http-port 8765 --grpc-port 8766 &
 SERVER=$!
 trap 'kill $SERVER' EXIT
+sleep 20
 for kind in pile packed; do
   vgiga evaluate --server http://127.0.0.1:8765 --scene "$kind" --rounds "$ROUNDS" \
-      --seeds 0 1 2 3 4 --model vgiga --model giga --model vgiga-cvae --workers 2 \
-      --out "$RUNS/eval-$kind"
+      --seeds 0 1 2 3 4 --model vgiga --model giga --model vgiga-cvae \
+      --model vgiga-cvae-uncal --workers 2 --out "$RUNS/eval-$kind"
 done
 vgiga evaluate --out "$RUNS/eval-pile" --report-only --merge "$RUNS/eval-packed"
-for kind in pile packed; do  # vgiga-cvae at min quality 0.25 (docs/results.md)
+for kind in pile packed; do  # uncalibrated vgiga-cvae at min quality 0.25 (docs/results.md)
   vgiga evaluate --server http://127.0.0.1:8765 --scene "$kind" --rounds "$ROUNDS" \
-      --seeds 0 1 2 3 4 --model vgiga-cvae --min-quality 0.25 --workers 2 \
+      --seeds 0 1 2 3 4 --model vgiga-cvae-uncal --min-quality 0.25 --workers 2 \
       --out "$RUNS/eval-$kind-cvae025"
 done
 python scripts/grasp_failures.py "$RUNS/eval-packed" "$RUNS/eval-pile"
 
-# 5. Diversity on fixed test scenes (dense simulated ground truth).
+# 6. Diversity on fixed test scenes (dense simulated ground truth, cached in gt/).
 for kind in pile packed; do
   vgiga diversity --server http://127.0.0.1:8765 --scene "$kind" --model vgiga --model giga \
-      --model vgiga-cvae --scenes 4 --out "$RUNS/div-$kind"
+      --model vgiga-cvae --model vgiga-cvae-uncal --scenes 4 --out "$RUNS/div-$kind"
+  mkdir -p "$RUNS/div-$kind-cvae025"  # same scenes: reuse their simulated ground truth
+  cp -r "$RUNS/div-$kind/gt" "$RUNS/div-$kind-cvae025/"
+  vgiga diversity --server http://127.0.0.1:8765 --scene "$kind" --model vgiga-cvae-uncal \
+      --min-quality 0.25 --temperatures --scenes 4 --out "$RUNS/div-$kind-cvae025"
 done

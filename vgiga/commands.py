@@ -35,7 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="cap on optimiser steps per epoch (smoke runs)")
     p.add_argument("--init", default=None, metavar="MODEL_DIR",
                    help="start from the weights of this model version directory (e.g. "
-                        "models/vgiga/3; same registry model) instead of a fresh "
+                        "models/vgiga/4; same registry model) instead of a fresh "
                         "initialisation: fine-tuning; epoch 0 of metrics.csv is its "
                         "validation on this run's split")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",

@@ -204,7 +204,7 @@ class TrainConfig:
     device: str = "auto"  # "auto" = cuda when available, else cpu
     selection: str | None = None  # None = every grasp; else a splits/<name>.json of the dataset
     max_steps_per_epoch: int | None = None  # cap, for smoke runs
-    # start from these weights (a model version directory, e.g. models/vgiga/3) instead
+    # start from these weights (a model version directory, e.g. models/vgiga/4) instead
     # of a fresh initialisation: fine-tuning on new data
     init: str | None = None
 
