@@ -33,9 +33,13 @@ DEFAULT_TEMPERATURE = DetectParams().temperature
 
 
 def centre_scores(model, arrays, rows: np.ndarray, num_samples: int, temperature: float,
-                  seed: int, chunk: int = 4096) -> np.ndarray:
-    """The detect centre score (best of `num_samples` sample qualities, uncalibrated) at
-    each grasp point `rows` of `arrays`, one encoder pass per scene."""
+                  seed: int, width_range: tuple[float, float] = (0.0, float("inf")),
+                  chunk: int = 4096) -> np.ndarray:
+    """The detect centre score (best of `num_samples` sample qualities, uncalibrated,
+    samples with a predicted width outside `width_range` metres scoring 0, as detect's
+    step 1) at each grasp point `rows` of `arrays`, one encoder pass per scene. The
+    labelled points are not voxel centres, so detect's smoothing over neighbouring
+    centres is not applied: the fit calibrates the score it smooths."""
     from vgiga.inference import parallel_normal
     from vgiga.networks import sample_planes
     from vgiga_proto import grid
@@ -59,7 +63,11 @@ def centre_scores(model, arrays, rows: np.ndarray, num_samples: int, temperature
                                           int(seed) + int(s))
                 out = model.sample_grasps(points, feats, n, float(temperature), None,
                                           eps=eps)
-                scores[part] = out.quality.amax(dim=1).double().numpy()
+                q = out.quality.double().numpy()
+                if out.width is not None:  # detect's step 1: out-of-range widths score 0
+                    w_m = out.width.double().numpy() * grid.SIZE
+                    q = np.where((w_m < width_range[0]) | (w_m > width_range[1]), 0.0, q)
+                scores[part] = q.max(axis=1)
     return scores
 
 
@@ -164,8 +172,9 @@ def calibrate(src: Path, dataset: Path, out: Path, selection: str | None = None,
     if progress:
         print(f"calibrate: {val_rows.size} validation grasp points in "
               f"{np.unique(arrays.grasp_scene[val_rows]).size} scenes", flush=True)
+    inf = loaded.checkpoint_config.inference
     scores = centre_scores(loaded.model, arrays, val_rows, num_samples, temperature,
-                           int(seed))
+                           int(seed), (inf.width_min_m, inf.width_max_m))
     labels = arrays.label[val_rows].astype(np.float64)
     a, b = fit_platt(scores, labels)
     after = apply_platt(scores, a, b)
