@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from vgiga.config import ConfigError
+from vgiga.config import ConfigError, InferenceConfig
 from vgiga.grasps import DetectParams
 
 DEFAULT_SAMPLES = DetectParams().num_samples
@@ -33,17 +33,18 @@ DEFAULT_TEMPERATURE = DetectParams().temperature
 
 
 def centre_scores(model, arrays, rows: np.ndarray, num_samples: int, temperature: float,
-                  seed: int, width_range: tuple[float, float] = (0.0, float("inf")),
+                  seed: int, cfg: InferenceConfig | None = None,
                   chunk: int = 4096) -> np.ndarray:
     """The detect centre score (best of `num_samples` sample qualities, uncalibrated,
-    samples with a predicted width outside `width_range` metres scoring 0, as detect's
-    step 1) at each grasp point `rows` of `arrays`, one encoder pass per scene. The
+    after detect's step 1 width filter of `cfg`) at each grasp point `rows` of
+    `arrays`, one encoder pass per scene. The
     labelled points are not voxel centres, so detect's smoothing over neighbouring
     centres is not applied: the fit calibrates the score it smooths."""
-    from vgiga.inference import parallel_normal
+    from vgiga.inference import parallel_normal, width_masked
     from vgiga.networks import sample_planes
     from vgiga_proto import grid
 
+    cfg = cfg or InferenceConfig()
     scores = np.zeros(rows.size, np.float64)
     scenes = arrays.grasp_scene[rows]
     n = num_samples if model.stochastic else 1
@@ -63,16 +64,17 @@ def centre_scores(model, arrays, rows: np.ndarray, num_samples: int, temperature
                                           int(seed) + int(s))
                 out = model.sample_grasps(points, feats, n, float(temperature), None,
                                           eps=eps)
-                q = out.quality.double().numpy()
-                if out.width is not None:  # detect's step 1: out-of-range widths score 0
-                    w_m = out.width.double().numpy() * grid.SIZE
-                    q = np.where((w_m < width_range[0]) | (w_m > width_range[1]), 0.0, q)
+                q = width_masked(out.quality.double().numpy(),
+                                 None if out.width is None else out.width.double().numpy(),
+                                 cfg)
                 scores[part] = q.max(axis=1)
     return scores
 
 
 def _logit(p: np.ndarray) -> np.ndarray:
-    p = np.clip(p, 1e-6, 1 - 1e-6)
+    from vgiga.inference import QUALITY_EPS
+
+    p = np.clip(p, QUALITY_EPS, 1 - QUALITY_EPS)
     return np.log(p / (1 - p))
 
 
@@ -120,8 +122,10 @@ def fit_platt(scores: np.ndarray, labels: np.ndarray, l2: float = 1e-4,
 
 
 def apply_platt(scores: np.ndarray, a: float, b: float) -> np.ndarray:
-    z = a * _logit(np.asarray(scores, np.float64)) + b
-    return 0.5 * (1.0 + np.tanh(0.5 * z))
+    """The mapping detect applies (`vgiga.inference.calibrate_quality`), on numpy."""
+    from vgiga.inference import calibrate_quality
+
+    return calibrate_quality(torch.from_numpy(np.asarray(scores, np.float64)), a, b).numpy()
 
 
 def calibration_figures(scores: np.ndarray, labels: np.ndarray) -> dict[str, float]:
@@ -172,9 +176,8 @@ def calibrate(src: Path, dataset: Path, out: Path, selection: str | None = None,
     if progress:
         print(f"calibrate: {val_rows.size} validation grasp points in "
               f"{np.unique(arrays.grasp_scene[val_rows]).size} scenes", flush=True)
-    inf = loaded.checkpoint_config.inference
     scores = centre_scores(loaded.model, arrays, val_rows, num_samples, temperature,
-                           int(seed), (inf.width_min_m, inf.width_max_m))
+                           int(seed), loaded.checkpoint_config.inference)
     labels = arrays.label[val_rows].astype(np.float64)
     a, b = fit_platt(scores, labels)
     after = apply_platt(scores, a, b)

@@ -134,6 +134,16 @@ def _filter_box(mask: np.ndarray, index: np.ndarray, reach: int) -> tuple[slice,
                  for a, b, n in zip(lo, hi, mask.shape, strict=True))
 
 
+def width_masked(q: np.ndarray, width: np.ndarray | None, cfg: InferenceConfig
+                 ) -> np.ndarray:
+    """Step 1, in place on `q` (N, S): a sample whose predicted width (grid-edge units)
+    is out of the config's range scores 0."""
+    if width is not None:
+        w_m = width * grid.SIZE  # the bounds are metres at the training grid edge
+        q[(w_m < cfg.width_min_m) | (w_m > cfg.width_max_m)] = 0.0
+    return q
+
+
 def postprocess(
     index: np.ndarray,
     quality: np.ndarray,
@@ -145,10 +155,7 @@ def postprocess(
 ) -> list[tuple[float, int, int]]:
     """Steps 1-5 above on raw samples (N centres x S samples) -> [(quality, centre row,
     sample)] ranked. `width` in grid-edge units."""
-    q = quality.astype(np.float32, copy=True)
-    if width is not None:
-        w_m = width * grid.SIZE  # the bounds are metres at the training grid edge
-        q[(w_m < cfg.width_min_m) | (w_m > cfg.width_max_m)] = 0.0
+    q = width_masked(quality.astype(np.float32, copy=True), width, cfg)
     if index.shape[0] == 0:
         return []
     best = q.max(axis=1)
@@ -188,10 +195,12 @@ def postprocess(
     return out[: params.max_grasps]
 
 
+QUALITY_EPS = 1e-6  # qualities are clipped to [eps, 1 - eps] before a logit
+
+
 def calibrate_quality(q: torch.Tensor, scale: float, bias: float) -> torch.Tensor:
     """sigmoid(scale * logit(q) + bias), with q clipped away from 0 and 1 first."""
-    eps = 1e-6
-    q = q.clamp(eps, 1.0 - eps)
+    q = q.clamp(QUALITY_EPS, 1.0 - QUALITY_EPS)
     return torch.sigmoid(scale * torch.log(q / (1.0 - q)) + bias)
 
 
