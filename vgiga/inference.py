@@ -31,7 +31,11 @@ bounds of the config (metres at 0.0075 m) scale the same way.
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
+import os
+import platform
+import threading
 import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -58,9 +62,14 @@ NOISE_STREAMS = 4
 _NOISE_POOL = ThreadPoolExecutor(max_workers=2, thread_name_prefix="vgiga-noise")
 
 
-def parallel_normal(shape: tuple[int, int, int], seed: int) -> torch.Tensor:
-    """Standard normal noise of `shape` (N, S, L), a function of (seed, shape) only."""
-    out = torch.empty(shape)
+def parallel_normal(shape: tuple[int, int, int], seed: int,
+                    out: torch.Tensor | None = None) -> torch.Tensor:
+    """Standard normal noise of `shape` (N, S, L), a function of (seed, shape) only;
+    written into `out` (contiguous, of that shape) when given."""
+    if out is None:
+        out = torch.empty(shape)
+    elif tuple(out.shape) != tuple(shape) or not out.is_contiguous():
+        raise ValueError(f"noise buffer of shape {tuple(out.shape)}, expected {shape}")
     n = shape[0]
     bounds = np.linspace(0, n, NOISE_STREAMS + 1).astype(int)
     seeds = np.random.SeedSequence(seed).generate_state(NOISE_STREAMS, dtype=np.uint64)
@@ -74,6 +83,44 @@ def parallel_normal(shape: tuple[int, int, int], seed: int) -> torch.Tensor:
 
     list(_NOISE_POOL.map(fill, range(NOISE_STREAMS)))
     return out
+
+
+# A Detector keeps its latent-noise buffer between calls (one per calling thread) up to
+# this size: a fresh 13 MB tensor per n = 10 detect costs ~3300 page faults (3-6 ms of a
+# ~55 ms detect on the development machine) whenever the allocator has handed the
+# previous one back to the kernel.
+NOISE_BUFFER_MAX_BYTES = 64 * 2**20
+
+
+MALLOC_TUNING_ENV = "VGIGA_MALLOC_TUNING"  # "0": leave the C allocator's settings alone
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # mallopt parameters, <malloc.h>
+_MALLOC_TUNED: bool | None = None
+
+
+def retain_freed_memory() -> bool:
+    """Make glibc's malloc keep freed memory in the process instead of handing it back
+    to the kernel (process-wide; once; True when in effect).
+
+    A detect allocates and frees ~10^2 tensors of 0.1-13 MB. With glibc's default
+    thresholds, blocks of that size are mmap'ed or trimmed off the heap top when freed,
+    so the next detect touches fresh pages: 2 000-24 000 minor page faults per n = 10
+    detect at ~1.2 us each measured on the development machine (55-80 ms instead of
+    50). With allocations up to 32 MiB served from the heap (M_MMAP_THRESHOLD, glibc's
+    documented maximum) and no trimming below 1 GiB of free heap top (M_TRIM_THRESHOLD),
+    a steady stream of detects reuses the same pages. The cost: the process keeps its
+    high-water heap (a few hundred MiB for a server). Set VGIGA_MALLOC_TUNING=0 to opt
+    out; a no-op where the C library is not glibc."""
+    global _MALLOC_TUNED
+    if _MALLOC_TUNED is None:
+        _MALLOC_TUNED = False
+        if os.environ.get(MALLOC_TUNING_ENV, "1") != "0" and platform.libc_ver()[0] == "glibc":
+            try:
+                libc = ctypes.CDLL(None)
+                _MALLOC_TUNED = bool(libc.mallopt(_M_MMAP_THRESHOLD, 32 * 2**20)
+                                     and libc.mallopt(_M_TRIM_THRESHOLD, 2**30))
+            except (OSError, AttributeError):
+                pass
+    return _MALLOC_TUNED
 
 
 def centre_mask(values: np.ndarray, cfg: InferenceConfig) -> np.ndarray:
@@ -213,7 +260,9 @@ def calibrated(samples, cfg: InferenceConfig):
 
 
 class Detector:
-    """Inference for one loaded model. Thread-safe: no mutable state, local generators.
+    """Inference for one loaded model. Thread-safe: local generators, and the only state
+    kept between calls is a per-thread scratch buffer for the latent noise. Creating one
+    tunes the process's C allocator once (`retain_freed_memory`).
 
     `factored=False` is the straightforward computation (bilinear feature sampling at
     every centre, the full decoder for every sample), kept as the reference that tests
@@ -223,8 +272,10 @@ class Detector:
         self.model = model.eval()
         self.cfg = cfg
         self.factored = factored
+        self._scratch = threading.local()
+        retain_freed_memory()
         if factored:
-            model.encoder.use_channels_last()
+            model.encoder.use_inference_kernels()
 
     def detect(self, vol: TsdfVolume, params: DetectParams) -> DetectResult:
         return self.detect_batch([(vol, params)])[0]
@@ -298,10 +349,22 @@ class Detector:
         n = params.num_samples if self.model.stochastic else 1
         eps = None
         if self.model.stochastic:
-            eps = parallel_normal((len(index), n, self.model.cfg.latent_dim), int(params.seed))
+            eps = self._noise((len(index), n, self.model.cfg.latent_dim), int(params.seed))
         out = self.model.sample_grasps(points, feats, n, float(params.temperature), None,
                                        factored=self.factored, eps=eps)
         return calibrated(out, self.cfg)
+
+    def _noise(self, shape: tuple[int, int, int], seed: int) -> torch.Tensor:
+        """`parallel_normal(shape, seed)`, written into this thread's kept buffer (grown
+        as needed) when it fits NOISE_BUFFER_MAX_BYTES."""
+        numel = shape[0] * shape[1] * shape[2]
+        if numel * 4 > NOISE_BUFFER_MAX_BYTES:
+            return parallel_normal(shape, seed)
+        buf = getattr(self._scratch, "noise", None)
+        if buf is None or buf.numel() < numel:
+            buf = torch.empty(numel)
+            self._scratch.noise = buf
+        return parallel_normal(shape, seed, out=buf[:numel].view(shape))
 
     def mesh(self, planes: torch.Tensor, vol: TsdfVolume) -> Mesh | None:
         """Marching cubes (level: occupancy 0.5) of the occupancy head at the voxel

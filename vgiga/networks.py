@@ -83,21 +83,34 @@ class TriPlaneEncoder(nn.Module):
         self.unets = nn.ModuleList(
             UNet2d(c_dim, c_dim, unet_depth, start_filters) for _ in range(n)
         )
-        self.channels_last = False
+        self.inference_kernels = False
 
-    def use_channels_last(self) -> None:
-        """Keep the U-Net weights in the channels-last (NHWC) layout, which oneDNN's 2D
-        convolutions run 1.3-1.6x faster on this project's CPUs (the same maths; the
-        inference pipeline turns it on; the planes come out channels-last too)."""
+    def use_inference_kernels(self) -> None:
+        """Switch to the faster CPU kernels for inference (the same maths; the inference
+        pipeline turns them on): the U-Net weights in the channels-last (NHWC) layout,
+        which oneDNN's 2D convolutions run 1.3-1.6x faster on this project's CPUs (the
+        planes come out channels-last too), and conv_in through oneDNN (`_conv_in`)."""
         for unet in self.unets:
             unet.to(memory_format=torch.channels_last)
-        self.channels_last = True
+        self.inference_kernels = True
+
+    def _conv_in(self, x: torch.Tensor) -> torch.Tensor:
+        """conv_in, through oneDNN directly at inference on CPU: for this one-channel
+        3x3x3 convolution PyTorch picks its im2col fallback (slow_conv3d, ~3 ms on the
+        development machine) where oneDNN takes ~1 ms for the same values."""
+        c = self.conv_in
+        if (self.inference_kernels and x.device.type == "cpu" and x.dtype == torch.float32
+                and not torch.is_grad_enabled() and torch.backends.mkldnn.is_available()
+                and torch.backends.mkldnn.enabled):
+            return torch.mkldnn_convolution(x.contiguous(), c.weight, c.bias, c.padding,
+                                            c.stride, c.dilation, c.groups)
+        return c(x)
 
     def forward(self, tsdf: torch.Tensor) -> torch.Tensor:
-        feat = self.conv_in(tsdf.unsqueeze(1)).relu_()  # (B, C, X, Y, Z)
+        feat = self._conv_in(tsdf.unsqueeze(1)).relu_()  # (B, C, X, Y, Z)
         # Mean over the dropped axis: xz drops y (dim 3), xy drops z (4), yz drops x (2).
         planes = [feat.mean(dim=3), feat.mean(dim=4), feat.mean(dim=2)]
-        if self.channels_last:
+        if self.inference_kernels:
             planes = [p.contiguous(memory_format=torch.channels_last) for p in planes]
         if len(self.unets) == 1:
             b = tsdf.shape[0]

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
+import os
+import platform
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +19,7 @@ import torch
 from vgiga.checkpoint import load_model_version, save_random_checkpoint
 from vgiga.config import InferenceConfig
 from vgiga.grasps import DetectParams, TsdfVolume
-from vgiga.inference import postprocess
+from vgiga.inference import MALLOC_TUNING_ENV, Detector, parallel_normal, postprocess
 from vgiga.rotations import symmetric_angle_np
 from vgiga.synthetic import Box, analytic_tsdf, demo_tsdf
 
@@ -245,3 +249,68 @@ def test_cropped_filters_equal_the_full_grid(seed):
     assert {row for _, row, _ in out} == peaks
     for q, row, s in out:
         assert q == float(quality[row, s] * (smooth[row] / quality[row].max()))
+
+
+def test_inference_kernels_give_the_same_planes(versions):
+    """The encoder's inference kernels (channels-last U-Net, conv_in through oneDNN) give
+    the planes of the plain modules."""
+    enc = versions["vgiga"].model.encoder
+    assert enc.inference_kernels  # turned on by the Detector
+    plain = copy.deepcopy(enc)
+    plain.inference_kernels = False
+    plain.to(memory_format=torch.contiguous_format)
+    x = torch.from_numpy(np.stack([demo_tsdf(), OTHER]).astype(np.float32))
+    with torch.inference_mode():
+        np.testing.assert_allclose(enc(x).numpy(), plain(x).numpy(), atol=1e-5)
+        np.testing.assert_allclose(enc._conv_in(x[:, None]).numpy(),
+                                   plain.conv_in(x[:, None]).numpy(), atol=1e-6)
+
+
+@pytest.mark.parametrize("name", ["giga", "vgiga-cvae"])
+def test_fast_detect_equals_the_straightforward_detector(versions, name):
+    m = versions[name]
+    slow = Detector(m.model, m.detector.cfg, factored=False)
+    for vol in (TsdfVolume(demo_tsdf()), TsdfVolume(OTHER)):
+        p = DetectParams(num_samples=6, min_quality=0.0, max_grasps=40, seed=2)
+        fast, ref = m.detect(vol, p), slow.detect(vol, p)
+        assert fast.grasps and [(g.center, g.sample) for g in fast.grasps] == [
+            (g.center, g.sample) for g in ref.grasps]
+        np.testing.assert_allclose([g.quality for g in fast.grasps],
+                                   [g.quality for g in ref.grasps], atol=1e-5)
+
+
+def test_noise_into_a_buffer_is_the_same_noise():
+    shape = (37, 5, 8)
+    buf = torch.full(shape, 7.0)
+    out = parallel_normal(shape, 11, out=buf)
+    assert out is buf
+    assert torch.equal(buf, parallel_normal(shape, 11))
+    with pytest.raises(ValueError, match="noise buffer of shape"):
+        parallel_normal((37, 5, 9), 11, out=buf)
+
+
+def test_kept_noise_buffer_never_leaks_between_calls(versions):
+    """The detector's per-thread noise buffer is reused across calls of other sizes and
+    threads: every answer equals the one a fresh detector gives."""
+    m = versions["vgiga-cvae"]
+    calls = [(TsdfVolume(demo_tsdf()), DetectParams(num_samples=10, min_quality=0.0, seed=3)),
+             (TsdfVolume(OTHER), DetectParams(num_samples=3, min_quality=0.0, seed=4)),
+             (TsdfVolume(demo_tsdf()), DetectParams(num_samples=12, min_quality=0.0, seed=5))]
+    expected = [_key(Detector(m.model, m.detector.cfg).detect(v, p)) for v, p in calls]
+    det = Detector(m.model, m.detector.cfg)
+    assert [_key(det.detect(v, p)) for v, p in calls + calls[:1]] == expected + expected[:1]
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        got = list(pool.map(lambda vp: _key(det.detect(*vp)), calls * 2))
+    assert got == expected * 2
+
+
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="glibc's malloc only")
+def test_allocator_tuning_is_on_by_default_and_can_be_turned_off():
+    code = ("from vgiga.inference import retain_freed_memory as r; "
+            "print(r(), r())")
+    env = {k: v for k, v in os.environ.items() if k != MALLOC_TUNING_ENV}
+    on = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                        check=True, env=env).stdout.split()
+    off = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, env={**env, MALLOC_TUNING_ENV: "0"}).stdout.split()
+    assert on == ["True", "True"] and off == ["False", "False"]
