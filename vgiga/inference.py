@@ -223,9 +223,11 @@ def postprocess(
     peaks &= vol > 0
     keep_rows = np.flatnonzero(peaks[at])
     centre_smooth = smooth[at]
-    dedup_rad = np.deg2rad(cfg.dedup_angle_deg)
+    # (K, S, S): sample pairs of each kept centre within the de-duplication angle
+    rk = rotation[keep_rows]
+    close = symmetric_angle_np(rk[:, :, None], rk[:, None, :]) < np.deg2rad(cfg.dedup_angle_deg)
     out: list[tuple[float, int, int]] = []
-    for row in keep_rows:
+    for k, row in enumerate(keep_rows):
         factor = centre_smooth[row] / best[row]
         qs = q[row] * factor
         order = np.lexsort((np.arange(qs.shape[0]), -qs))
@@ -233,8 +235,7 @@ def postprocess(
         for s in order:
             if qs[s] < params.min_quality:
                 break
-            if kept and (symmetric_angle_np(rotation[row, kept], rotation[row, s]).min()
-                         < dedup_rad):
+            if kept and close[k, kept, s].any():
                 continue
             kept.append(int(s))
             out.append((float(qs[s]), int(row), int(s)))
