@@ -6,11 +6,12 @@
 Prints, for one TSDF and n = 1, 10, 32 latent samples per centre: p50 / p90 of the
 whole `detect` (encoder, band mask, sampling, post-processing), the per-stage medians,
 the median process CPU time (all threads; with --threads 1 a load-independent measure of
-the work), the same for the straightforward computation (bilinear sampling at every centre and the
-full decoder for every sample) with a check that both give the same grasps, peak RSS,
-the FLOPs of one detect (torch's FLOP counter: convolutions and matmuls) and the fraction
-of the CPU's peak they reach (peak = cores x clock x 64 fp32 FLOPs per cycle for AVX-512
-with two FMA units, 32 with AVX2; a measured large-sgemm rate is printed beside it).
+the work) and minor page faults per detect, the same for the straightforward computation
+(bilinear sampling at every centre and the full decoder for every sample) with a check
+that both give the same grasps, peak RSS, the FLOPs of one detect (torch's FLOP counter:
+convolutions and matmuls) and the fraction of the CPU's peak they reach (peak = cores x
+clock x 64 fp32 FLOPs per cycle for AVX-512 with two FMA units, 32 with AVX2; a measured
+large-sgemm rate is printed beside it).
 
 Without --model a seeded, randomly initialised vgiga checkpoint is used (the cost of a
 network does not depend on its weights; the number of grasps that survive NMS does, so
@@ -36,7 +37,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from vgiga.checkpoint import load_model_version, save_random_checkpoint
 from vgiga.grasps import DetectParams, TsdfVolume
-from vgiga.inference import Detector
+from vgiga.inference import Detector, retain_freed_memory
 from vgiga.synthetic import demo_tsdf
 
 
@@ -101,8 +102,10 @@ def main() -> int:
           f"{args.threads} threads, {len(index)} grasp centres in the band")
     print(f"CPU peak {peak:.0f} GFLOP/s ({peak_desc}); measured sgemm "
           f"{measured_sgemm_gflops():.0f} GFLOP/s")
-    print(f"{'n':>3} {'path':>16} {'p50 ms':>8} {'p90 ms':>8} {'cpu ms':>7}  stages (median ms)"
-          f"{'':>30} GFLOP  %peak  grasps")
+    print("C allocator keeps freed memory (vgiga.inference.retain_freed_memory): "
+          f"{'on' if retain_freed_memory() else 'off'}")
+    print(f"{'n':>3} {'path':>16} {'p50 ms':>8} {'p90 ms':>8} {'cpu ms':>7} {'faults':>6}  "
+          f"stages (median ms){'':>30} GFLOP  %peak  grasps")
     for n in (1, 10, 32):
         params = DetectParams(num_samples=n, seed=0, min_quality=0.5)
         for det in (fast, slow):
@@ -115,13 +118,16 @@ def main() -> int:
             atol=1e-5)
         times: dict[str, list[float]] = {"fast": [], "slow": []}
         cpu: dict[str, list[float]] = {"fast": [], "slow": []}
+        faults: dict[str, list[int]] = {"fast": [], "slow": []}
         stages: dict[str, dict[str, list[float]]] = {"fast": {}, "slow": {}}
         for _ in range(args.repeats):
             for key, det in (("fast", fast), ("slow", slow)):
+                f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
                 t, c = time.perf_counter(), time.process_time()
                 res = det.detect(vol, params)
                 times[key].append((time.perf_counter() - t) * 1e3)
                 cpu[key].append((time.process_time() - c) * 1e3)
+                faults[key].append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0)
                 for s, v in res.timing_ms.items():
                     stages[key].setdefault(s, []).append(v)
         for key, det in (("fast", fast), ("slow", slow)):
@@ -132,7 +138,8 @@ def main() -> int:
             st = " ".join(f"{s.removesuffix('_ms')}={np.median(v):.1f}"
                           for s, v in stages[key].items() if s != "total_ms")
             label = "factored" if key == "fast" else "straightforward"
-            print(f"{n:>3} {label:>16} {p50:8.1f} {p90:8.1f} {np.median(cpu[key]):7.1f}  "
+            print(f"{n:>3} {label:>16} {p50:8.1f} {p90:8.1f} {np.median(cpu[key]):7.1f} "
+                  f"{np.median(faults[key]):6.0f}  "
                   f"{st:<48} {gflop:5.2f} "
                   f"{100 * gflop / (p50 / 1e3) / peak:5.1f}  {len(res_fast.grasps)}")
         print(f"{'':>3} {'same grasps':>16} {same}")
