@@ -19,7 +19,13 @@ import torch
 from vgiga.checkpoint import load_model_version, save_random_checkpoint
 from vgiga.config import InferenceConfig
 from vgiga.grasps import DetectParams, TsdfVolume
-from vgiga.inference import MALLOC_TUNING_ENV, Detector, parallel_normal, postprocess
+from vgiga.inference import (
+    MALLOC_TUNING_ENV,
+    Detector,
+    centre_mask,
+    parallel_normal,
+    postprocess,
+)
 from vgiga.rotations import symmetric_angle_np
 from vgiga.synthetic import Box, analytic_tsdf, demo_tsdf
 
@@ -314,3 +320,24 @@ def test_allocator_tuning_is_on_by_default_and_can_be_turned_off():
     off = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, env={**env, MALLOC_TUNING_ENV: "0"}).stdout.split()
     assert on == ["True", "True"] and off == ["False", "False"]
+
+
+@pytest.mark.parametrize("dilation", [0, 1, 2, 3])
+def test_band_mask_equals_scipys_masked_dilation(dilation):
+    """The band of facts §6.2 ('outside' dilated, never into 'inside') as scipy computes
+    it, on the demo scene and on random volumes."""
+    from scipy import ndimage
+
+    cfg = dataclasses.replace(InferenceConfig(), mask_dilation=dilation)
+    rng = np.random.default_rng(dilation)
+    vols = [demo_tsdf(), OTHER] + [rng.choice([0.0, 0.3, 0.8], size=(40, 40, 40), p=[0.5, 0.2, 0.3])
+                                   .astype(np.float32) for _ in range(3)]
+    for v in vols:
+        outside = v > cfg.tsdf_mask_threshold
+        inside = (v > 1e-3) & (v < cfg.tsdf_mask_threshold)
+        ref = (ndimage.binary_dilation(outside, iterations=dilation, mask=~inside)
+               if dilation else outside.copy())
+        b, bz = cfg.border_xy_voxels, cfg.border_z_voxels
+        ref[:b], ref[40 - b:], ref[:, :b], ref[:, 40 - b:], ref[:, :, :bz] = (False,) * 5
+        got = centre_mask(v, cfg)
+        assert got.sum() > 0 and np.array_equal(got, ref)
