@@ -1,9 +1,9 @@
 """Detect latency of the model core on this machine's CPU.
 
     python benchmarks/bench_detect.py [--model models/vgiga/4] [--tsdf scene.npz]
-                                      [--repeats 30] [--threads N]
+                                      [--repeats 30] [--threads N] [--samples 1 10 32]
 
-Prints, for one TSDF and n = 1, 10, 32 latent samples per centre: p50 / p90 of the
+Prints, for one TSDF and n = 1, 10, 32 (--samples) latent samples per centre: p50 / p90 of the
 whole `detect` (encoder, band mask, sampling, post-processing), the per-stage medians,
 the median process CPU time (all threads; with --threads 1 a load-independent measure of
 the work) and minor page faults per detect, the same for the straightforward computation
@@ -24,6 +24,7 @@ run interleaves the fast and the straightforward path so background load hits bo
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import resource
 import sys
@@ -82,6 +83,10 @@ def main() -> int:
     ap.add_argument("--tsdf", type=Path, default=None, help="npz with a (40,40,40) 'tsdf'")
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--threads", type=int, default=os.cpu_count())
+    ap.add_argument("--samples", type=int, nargs="+", default=[1, 10, 32],
+                    help="latent samples per centre (n) to measure")
+    ap.add_argument("--json", type=Path, default=None,
+                    help="also write the figures to this JSON file")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     if args.model is None:
@@ -100,13 +105,16 @@ def main() -> int:
     peak, peak_desc = cpu_peak_gflops(args.threads)
     print(f"model {m.name}/{m.version} ({m.card.get('model')}), torch {torch.__version__}, "
           f"{args.threads} threads, {len(index)} grasp centres in the band")
-    print(f"CPU peak {peak:.0f} GFLOP/s ({peak_desc}); measured sgemm "
-          f"{measured_sgemm_gflops():.0f} GFLOP/s")
+    sgemm = measured_sgemm_gflops()
+    print(f"CPU peak {peak:.0f} GFLOP/s ({peak_desc}); measured sgemm {sgemm:.0f} GFLOP/s")
+    report: dict[str, object] = {
+        "model": f"{m.name}/{m.version}", "threads": args.threads, "centres": len(index),
+        "sgemm_gflops": sgemm, "peak_gflops": peak, "time": time.time(), "rows": []}
     print("C allocator keeps freed memory (vgiga.inference.retain_freed_memory): "
           f"{'on' if retain_freed_memory() else 'off'}")
     print(f"{'n':>3} {'path':>16} {'p50 ms':>8} {'p90 ms':>8} {'cpu ms':>7} {'faults':>6}  "
           f"stages (median ms){'':>30} GFLOP  %peak  grasps")
-    for n in (1, 10, 32):
+    for n in args.samples:
         params = DetectParams(num_samples=n, seed=0, min_quality=0.5)
         for det in (fast, slow):
             det.detect(vol, params)
@@ -138,6 +146,11 @@ def main() -> int:
             st = " ".join(f"{s.removesuffix('_ms')}={np.median(v):.1f}"
                           for s, v in stages[key].items() if s != "total_ms")
             label = "factored" if key == "fast" else "straightforward"
+            report["rows"].append({
+                "n": n, "path": label, "p50_ms": p50, "p90_ms": p90,
+                "cpu_ms": float(np.median(cpu[key])), "faults": float(np.median(faults[key])),
+                "stages_ms": {s: float(np.median(v)) for s, v in stages[key].items()},
+                "gflop": gflop, "same_grasps": same})
             print(f"{n:>3} {label:>16} {p50:8.1f} {p90:8.1f} {np.median(cpu[key]):7.1f} "
                   f"{np.median(faults[key]):6.0f}  "
                   f"{st:<48} {gflop:5.2f} "
@@ -145,6 +158,11 @@ def main() -> int:
         print(f"{'':>3} {'same grasps':>16} {same}")
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak RSS {rss:.0f} MiB (whole process, both paths)")
+    if args.json is not None:
+        report["peak_rss_mib"] = rss
+        tmp = args.json.with_name(args.json.name + ".tmp")
+        tmp.write_text(json.dumps(report, indent=1))
+        tmp.replace(args.json)
     return 0
 
 

@@ -33,11 +33,12 @@ from __future__ import annotations
 
 import ctypes
 import dataclasses
+import functools
 import os
 import platform
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -55,34 +56,72 @@ R = grid.RESOLUTION
 
 
 # Latent noise is drawn in NOISE_STREAMS independent, seeded streams (one per block of
-# centres) on a small thread pool: torch's normal generator is serial, and at n = 10 the
-# 64-d noise of ~10^4 centres costs as much as all the decoder's matmuls. The streams are
-# fixed, so the noise depends on (seed, shape) only, not on threads or scheduling.
+# centres): torch's normal generator is serial, and at n = 10 the 64-d noise of ~10^4
+# centres costs as much as all the decoder's matmuls. The streams are fixed, so the noise
+# depends on (seed, shape) only, not on threads or scheduling: any thread may draw any
+# stream (`NoiseDraw`). `parallel_normal` draws them on a small pool; the detector starts
+# them on one lane while the encoder runs (`overlap_noise`).
 NOISE_STREAMS = 4
 _NOISE_POOL = ThreadPoolExecutor(max_workers=2, thread_name_prefix="vgiga-noise")
+_NOISE_LANE = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vgiga-noise-lane")
+
+
+class NoiseDraw:
+    """Standard normal noise of `shape` (N, S, L), a function of (seed, shape) only, drawn
+    stream by stream by whichever threads call `draw_some` (each stream exactly once);
+    `result` draws what is left in the calling thread, waits for the rest and returns it.
+    Written into `out` (contiguous, of that shape) when given."""
+
+    def __init__(self, shape: tuple[int, int, int], seed: int,
+                 out: torch.Tensor | None = None) -> None:
+        if out is None:
+            out = torch.empty(shape)
+        elif tuple(out.shape) != tuple(shape) or not out.is_contiguous():
+            raise ValueError(f"noise buffer of shape {tuple(out.shape)}, expected {shape}")
+        self.out = out
+        self._bounds = np.linspace(0, shape[0], NOISE_STREAMS + 1).astype(int)
+        self._seeds = np.random.SeedSequence(seed).generate_state(NOISE_STREAMS,
+                                                                  dtype=np.uint64)
+        self._next = 0
+        self._lock = threading.Lock()
+        self._done = [threading.Event() for _ in range(NOISE_STREAMS)]
+        self._error: BaseException | None = None
+
+    def draw_some(self) -> None:
+        """Draw streams nobody has claimed yet, in this thread, until none is left."""
+        while True:
+            with self._lock:
+                k = self._next
+                self._next += 1
+            if k >= NOISE_STREAMS:
+                return
+            try:
+                a, b = self._bounds[k], self._bounds[k + 1]
+                if b > a:
+                    g = torch.Generator().manual_seed(int(self._seeds[k]) & 0x7FFF_FFFF_FFFF_FFFF)
+                    # grad mode is per thread, and `out` may be an inference tensor
+                    with torch.inference_mode():
+                        self.out[a:b].normal_(generator=g)
+            except BaseException as exc:  # handed to the thread that waits in `result`
+                self._error = exc
+            finally:
+                self._done[k].set()
+
+    def result(self) -> torch.Tensor:
+        self.draw_some()
+        for done in self._done:
+            done.wait()
+        if self._error is not None:
+            raise self._error
+        return self.out
 
 
 def parallel_normal(shape: tuple[int, int, int], seed: int,
                     out: torch.Tensor | None = None) -> torch.Tensor:
-    """Standard normal noise of `shape` (N, S, L), a function of (seed, shape) only;
-    written into `out` (contiguous, of that shape) when given."""
-    if out is None:
-        out = torch.empty(shape)
-    elif tuple(out.shape) != tuple(shape) or not out.is_contiguous():
-        raise ValueError(f"noise buffer of shape {tuple(out.shape)}, expected {shape}")
-    n = shape[0]
-    bounds = np.linspace(0, n, NOISE_STREAMS + 1).astype(int)
-    seeds = np.random.SeedSequence(seed).generate_state(NOISE_STREAMS, dtype=np.uint64)
-
-    def fill(k: int) -> None:
-        if bounds[k + 1] > bounds[k]:
-            g = torch.Generator().manual_seed(int(seeds[k]) & 0x7FFF_FFFF_FFFF_FFFF)
-            # grad mode is per thread, and `out` may be an inference tensor
-            with torch.inference_mode():
-                out[bounds[k] : bounds[k + 1]].normal_(generator=g)
-
-    list(_NOISE_POOL.map(fill, range(NOISE_STREAMS)))
-    return out
+    """`NoiseDraw(shape, seed, out)` drawn on the noise pool (two threads)."""
+    draw = NoiseDraw(shape, seed, out)
+    list(_NOISE_POOL.map(lambda _: draw.draw_some(), range(2)))
+    return draw.result()
 
 
 # A Detector keeps its latent-noise buffer between calls (one per calling thread) up to
@@ -135,6 +174,22 @@ def _dilate6(v: np.ndarray) -> np.ndarray:
     out[:, :, 1:] |= v[:, :, :-1]
     out[:, :, :-1] |= v[:, :, 1:]
     return out
+
+
+OVERLAP_MIN_NORMALS = 2_000_000  # latent normals per scene worth overlapping
+
+
+def overlap_noise(normals_per_scene: float) -> bool:
+    """Whether the detector starts drawing the latent noise on its lane while the encoder
+    runs on one torch thread fewer: on one or two torch threads with a second CPU, when
+    a scene needs at least OVERLAP_MIN_NORMALS normals. There the encoder's parallel
+    speed-up (1.5-1.7x on two threads) is worth less than a core drawing the serial
+    noise meanwhile: at n = 10 (3.4 M normals) 65.7 -> 60.6 ms on the development
+    machine (interleaved A/B in one process); the encoder loses ~9 ms on one thread, in
+    which the pool draws ~2.4 M normals, so smaller draws (n = 1: 0.3 M) lose. With more
+    threads the encoder and the noise pool each gain more from running alone."""
+    return (normals_per_scene >= OVERLAP_MIN_NORMALS and torch.get_num_threads() <= 2
+            and (os.cpu_count() or 1) >= 2)
 
 
 def centre_mask(values: np.ndarray, cfg: InferenceConfig) -> np.ndarray:
@@ -301,21 +356,68 @@ class Detector:
             return []
         with torch.inference_mode():
             t0 = time.perf_counter()
-            x = torch.from_numpy(np.stack([np.asarray(v.values, np.float32) for v, _ in items]))
-            planes = self.model.encode(x)
+            values = [np.asarray(v.values, np.float32) for v, _ in items]
+            masks = [centre_mask(v, self.cfg) for v in values]
+            indexes = [np.argwhere(m) for m in masks]
+            t_mask = (time.perf_counter() - t0) * 1e3 / len(items)
+            t0 = time.perf_counter()
+            params = [p for _, p in items]
+            normals = sum(len(ix) * p.num_samples for ix, p in zip(indexes, params, strict=True))
+            overlap = (self.factored and self.model.stochastic and overlap_noise(
+                normals * self.model.cfg.latent_dim / len(items)))
+            noise = self._noise_plan(indexes, params, overlap)
+            planes = self._encode(torch.from_numpy(np.stack(values)), overlap)
             t_enc = (time.perf_counter() - t0) * 1e3 / len(items)
-            return [self._one(planes, b, vol, params, t_enc)
+            return [self._one(planes, b, vol, params, {"encode_ms": t_enc, "mask_ms": t_mask},
+                              masks[b], indexes[b], noise[b])
                     for b, (vol, params) in enumerate(items)]
 
-    def _one(self, planes, b, vol: TsdfVolume, params: DetectParams, t_enc: float):
-        timing = {"encode_ms": t_enc}
+    def _encode(self, x: torch.Tensor, overlap: bool) -> torch.Tensor:
+        """The encoder, on one torch thread fewer while the noise lane draws (`overlap`)."""
+        threads = torch.get_num_threads()
+        if not overlap or threads < 2:
+            return self.model.encode(x)
+        torch.set_num_threads(threads - 1)
+        try:
+            return self.model.encode(x)
+        finally:
+            torch.set_num_threads(threads)
+
+    def _noise_plan(self, indexes: Sequence[np.ndarray], params: Sequence[DetectParams],
+                    overlap: bool) -> list[Callable[[], torch.Tensor] | None]:
+        """Per item, a function that returns its latent noise (None for a deterministic
+        model): with `overlap` the noise lane starts drawing it here (so that it runs
+        while the encoder does) and the function draws what is left in the calling
+        thread; else the function draws it on the noise pool. Written into this thread's
+        kept buffer when all of it fits."""
+        if not self.model.stochastic:
+            return [None] * len(indexes)
+        latent = self.model.cfg.latent_dim
+        shapes = [(len(ix), p.num_samples, latent) for ix, p in zip(indexes, params,
+                                                                    strict=True)]
+        sizes = [a * b * c for a, b, c in shapes]
+        bufs: list[torch.Tensor | None] = [None] * len(shapes)
+        if sum(sizes) * 4 <= NOISE_BUFFER_MAX_BYTES:
+            buf = getattr(self._scratch, "noise", None)
+            if buf is None or buf.numel() < sum(sizes):
+                buf = torch.empty(sum(sizes))
+                self._scratch.noise = buf
+            starts = np.cumsum([0, *sizes])
+            bufs = [buf[a : a + n].view(shape)
+                    for a, n, shape in zip(starts, sizes, shapes, strict=False)]
+        if not overlap:
+            return [functools.partial(parallel_normal, shape, int(p.seed), out)
+                    for shape, p, out in zip(shapes, params, bufs, strict=True)]
+        draws = [NoiseDraw(shape, int(p.seed), out)
+                 for shape, p, out in zip(shapes, params, bufs, strict=True)]
+        _NOISE_LANE.submit(lambda: [d.draw_some() for d in draws])
+        return [d.result for d in draws]
+
+    def _one(self, planes, b, vol: TsdfVolume, params: DetectParams,
+             timing: dict[str, float], mask: np.ndarray, index: np.ndarray,
+             noise: Callable[[], torch.Tensor] | None):
         t = time.perf_counter()
-        values = np.asarray(vol.values, np.float32)
-        mask = centre_mask(values, self.cfg)
-        index = np.argwhere(mask)
-        timing["mask_ms"] = (time.perf_counter() - t) * 1e3
-        t = time.perf_counter()
-        samples = self.sample(planes, b, index, params)
+        samples = self.sample(planes, b, index, params, noise)
         timing["decode_ms"] = (time.perf_counter() - t) * 1e3
         t = time.perf_counter()
         quality = samples.quality.numpy()
@@ -354,8 +456,10 @@ class Detector:
             index = np.argwhere(centre_mask(np.asarray(vol.values, np.float32), self.cfg))
             return self.sample(planes, 0, index, params), index
 
-    def sample(self, planes: torch.Tensor, b: int, index: np.ndarray, params: DetectParams):
-        """Raw grasp samples (N centres x S) at voxel `index` (N, 3) of batch item b."""
+    def sample(self, planes: torch.Tensor, b: int, index: np.ndarray, params: DetectParams,
+               noise: Callable[[], torch.Tensor] | None = None):
+        """Raw grasp samples (N centres x S) at voxel `index` (N, 3) of batch item b; the
+        latent noise from `noise()` (`_noise_plan`), drawn here when not given."""
         points = torch.from_numpy(centre_points(index))
         if self.factored:
             feats = gather_features(planes, b, torch.from_numpy(index.astype(np.int64)))
@@ -364,22 +468,12 @@ class Detector:
         n = params.num_samples if self.model.stochastic else 1
         eps = None
         if self.model.stochastic:
-            eps = self._noise((len(index), n, self.model.cfg.latent_dim), int(params.seed))
+            if noise is None:
+                noise = self._noise_plan([index], [params], overlap=False)[0]
+            eps = noise()
         out = self.model.sample_grasps(points, feats, n, float(params.temperature), None,
                                        factored=self.factored, eps=eps)
         return calibrated(out, self.cfg)
-
-    def _noise(self, shape: tuple[int, int, int], seed: int) -> torch.Tensor:
-        """`parallel_normal(shape, seed)`, written into this thread's kept buffer (grown
-        as needed) when it fits NOISE_BUFFER_MAX_BYTES."""
-        numel = shape[0] * shape[1] * shape[2]
-        if numel * 4 > NOISE_BUFFER_MAX_BYTES:
-            return parallel_normal(shape, seed)
-        buf = getattr(self._scratch, "noise", None)
-        if buf is None or buf.numel() < numel:
-            buf = torch.empty(numel)
-            self._scratch.noise = buf
-        return parallel_normal(shape, seed, out=buf[:numel].view(shape))
 
     def mesh(self, planes: torch.Tensor, vol: TsdfVolume) -> Mesh | None:
         """Marching cubes (level: occupancy 0.5) of the occupancy head at the voxel

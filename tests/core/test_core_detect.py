@@ -16,12 +16,15 @@ import numpy as np
 import pytest
 import torch
 
+from vgiga import inference
 from vgiga.checkpoint import load_model_version, save_random_checkpoint
 from vgiga.config import InferenceConfig
 from vgiga.grasps import DetectParams, TsdfVolume
 from vgiga.inference import (
     MALLOC_TUNING_ENV,
+    NOISE_STREAMS,
     Detector,
+    NoiseDraw,
     centre_mask,
     parallel_normal,
     postprocess,
@@ -285,6 +288,26 @@ def test_fast_detect_equals_the_straightforward_detector(versions, name):
                                    [g.quality for g in ref.grasps], atol=1e-5)
 
 
+def test_noise_is_the_fixed_streams_whoever_draws_them():
+    """The noise is NOISE_STREAMS seeded torch streams over blocks of centres (the
+    definition every shipped result was measured with), whichever threads draw them."""
+    shape, seed = (1003, 7, 16), 42
+    bounds = np.linspace(0, shape[0], NOISE_STREAMS + 1).astype(int)
+    seeds = np.random.SeedSequence(seed).generate_state(NOISE_STREAMS, dtype=np.uint64)
+    expected = torch.cat([
+        torch.empty((b - a, *shape[1:])).normal_(
+            generator=torch.Generator().manual_seed(int(s) & 0x7FFF_FFFF_FFFF_FFFF))
+        for a, b, s in zip(bounds[:-1], bounds[1:], seeds, strict=True)])
+    assert torch.equal(parallel_normal(shape, seed), expected)
+    assert torch.equal(NoiseDraw(shape, seed).result(), expected)  # all in this thread
+    draw = NoiseDraw(shape, seed)
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        for _ in range(3):
+            pool.submit(draw.draw_some)
+        got = draw.result()
+    assert torch.equal(got, expected)
+
+
 def test_noise_into_a_buffer_is_the_same_noise():
     shape = (37, 5, 8)
     buf = torch.full(shape, 7.0)
@@ -341,3 +364,25 @@ def test_band_mask_equals_scipys_masked_dilation(dilation):
         ref[:b], ref[40 - b:], ref[:, :b], ref[:, 40 - b:], ref[:, :, :bz] = (False,) * 5
         got = centre_mask(v, cfg)
         assert got.sum() > 0 and np.array_equal(got, ref)
+
+
+@pytest.mark.parametrize("overlap", [True, False])
+def test_noise_overlapped_with_the_encoder_gives_the_same_grasps(versions, monkeypatch,
+                                                                 overlap):
+    """Drawing the noise on the lane while the encoder runs on one thread fewer is a
+    schedule, not a different computation; the torch thread count is restored."""
+    m = versions["vgiga-cvae"]
+    items = [(TsdfVolume(demo_tsdf()), DetectParams(num_samples=10, min_quality=0.0, seed=6)),
+             (TsdfVolume(OTHER), DetectParams(num_samples=4, min_quality=0.0, seed=8))]
+    monkeypatch.setattr(inference, "overlap_noise", lambda normals: False)
+    expected = [_key(r) for r in m.detect_batch(items)]
+    monkeypatch.setattr(inference, "overlap_noise", lambda normals: overlap)
+    threads = torch.get_num_threads()
+    for workers in (1, 2):
+        torch.set_num_threads(workers)
+        try:
+            assert [_key(r) for r in m.detect_batch(items)] == expected
+            assert [_key(m.detect(*it)) for it in items] == expected
+            assert torch.get_num_threads() == workers
+        finally:
+            torch.set_num_threads(threads)

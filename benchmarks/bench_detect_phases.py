@@ -1,0 +1,90 @@
+"""The n = 10 detect benchmark repeated over time, for a machine whose speed drifts.
+
+    python benchmarks/bench_detect_phases.py [--model models/vgiga-cvae/4] [--minutes 60]
+        [--every 120] [--log runs/bench_phases.jsonl] [--target-ms 60]
+
+The development machine is a shared VM whose speed moves by up to 2x within minutes (the
+single-threaded numpy post-processing alone takes 3.5 ms in one minute and 7 ms in the
+next), so one `bench_detect.py` run measures one phase. This runs `bench_detect.py
+--samples 10` in a fresh process every `--every` seconds for `--minutes`, appends each
+run's figures to the JSON-lines `--log` (an interrupted run loses nothing: rerun with the
+same log and it carries on counting), and prints one line per run and a summary over all
+runs in the log: the median and range of the factored path's p50, how many runs meet
+`--target-ms` (issue 4: n = 10 p50 <= 60 ms), and the factored / straightforward ratio
+(both measured interleaved in each run, so the ratio is the phase-independent figure).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+
+
+def one_run(model: Path, repeats: int, threads: int) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "run.json"
+        subprocess.run([sys.executable, str(HERE / "bench_detect.py"), "--model", str(model),
+                        "--samples", "10", "--repeats", str(repeats), "--threads",
+                        str(threads), "--json", str(out)], check=True,
+                       stdout=subprocess.DEVNULL)
+        return json.loads(out.read_text())
+
+
+def row(run: dict, path: str) -> dict:
+    return next(r for r in run["rows"] if r["path"] == path and r["n"] == 10)
+
+
+def summary(runs: list[dict], target: float) -> str:
+    fast = np.array([row(r, "factored")["p50_ms"] for r in runs])
+    slow = np.array([row(r, "straightforward")["p50_ms"] for r in runs])
+    same = all(row(r, "factored")["same_grasps"] for r in runs)
+    return (f"{len(runs)} runs: factored n = 10 p50 median {np.median(fast):.1f} ms "
+            f"(range {fast.min():.1f}-{fast.max():.1f}); {int((fast <= target).sum())} of "
+            f"{len(runs)} runs <= {target:g} ms; straightforward median {np.median(slow):.1f} "
+            f"ms; ratio median {np.median(fast / slow):.2f} (range "
+            f"{(fast / slow).min():.2f}-{(fast / slow).max():.2f}); same grasps in every "
+            f"run: {same}")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--model", type=Path, default=Path("models/vgiga-cvae/4"))
+    ap.add_argument("--minutes", type=float, default=60.0)
+    ap.add_argument("--every", type=float, default=120.0, help="seconds between run starts")
+    ap.add_argument("--repeats", type=int, default=20)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--log", type=Path, default=Path("runs/bench_phases.jsonl"))
+    ap.add_argument("--target-ms", type=float, default=60.0)
+    args = ap.parse_args()
+    args.log.parent.mkdir(parents=True, exist_ok=True)
+    end = time.time() + args.minutes * 60
+    while True:
+        start = time.time()
+        run = one_run(args.model, args.repeats, args.threads)
+        with args.log.open("a") as f:
+            f.write(json.dumps(run) + "\n")
+        fast, slow = row(run, "factored"), row(run, "straightforward")
+        print(f"{time.strftime('%H:%M:%S', time.localtime(run['time']))} sgemm "
+              f"{run['sgemm_gflops']:4.0f} GFLOP/s  factored p50 {fast['p50_ms']:6.1f} ms  "
+              f"straightforward {slow['p50_ms']:6.1f} ms  ratio "
+              f"{fast['p50_ms'] / slow['p50_ms']:.2f}  same grasps {fast['same_grasps']}",
+              flush=True)
+        if time.time() + args.every > end:
+            break
+        time.sleep(max(0.0, start + args.every - time.time()))
+    runs = [json.loads(line) for line in args.log.read_text().splitlines() if line.strip()]
+    print(summary(runs, args.target_ms))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
