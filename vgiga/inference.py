@@ -39,7 +39,7 @@ import platform
 import threading
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 import torch
@@ -125,9 +125,10 @@ def parallel_normal(shape: tuple[int, int, int], seed: int,
 
 
 # A Detector keeps its latent-noise buffer between calls (one per calling thread) up to
-# this size: a fresh 13 MB tensor per n = 10 detect costs ~3300 page faults (3-6 ms of a
-# ~55 ms detect on the development machine) whenever the allocator has handed the
-# previous one back to the kernel.
+# this size: a fresh tensor handed back to the kernel after each call costs a page fault
+# per 4 KiB on the next (~3300 for the 13 MB of n = 10, 3-6 ms). `retain_freed_memory`
+# already keeps blocks up to 32 MiB; the buffer also covers larger draws (n = 32: 43 MB)
+# and processes that opt out of the allocator tuning.
 NOISE_BUFFER_MAX_BYTES = 64 * 2**20
 
 
@@ -184,8 +185,8 @@ def overlap_noise(normals_per_scene: float) -> bool:
     runs on one torch thread fewer: on one or two torch threads with a second CPU, when
     a scene needs at least OVERLAP_MIN_NORMALS normals. There the encoder's parallel
     speed-up (1.5-1.7x on two threads) is worth less than a core drawing the serial
-    noise meanwhile: at n = 10 (3.4 M normals) 65.7 -> 60.6 ms on the development
-    machine (interleaved A/B in one process); the encoder loses ~9 ms on one thread, in
+    noise meanwhile: at n = 10 (3.4 M normals) 65.2 -> 57.7 ms on the development
+    machine (`benchmarks/bench_noise_overlap.py`); the encoder loses ~9 ms on one thread, in
     which the pool draws ~2.4 M normals, so smaller draws (n = 1: 0.3 M) lose. With more
     threads the encoder and the noise pool each gain more from running alone."""
     return (normals_per_scene >= OVERLAP_MIN_NORMALS and torch.get_num_threads() <= 2
@@ -365,12 +366,17 @@ class Detector:
             normals = sum(len(ix) * p.num_samples for ix, p in zip(indexes, params, strict=True))
             overlap = (self.factored and self.model.stochastic and overlap_noise(
                 normals * self.model.cfg.latent_dim / len(items)))
-            noise = self._noise_plan(indexes, params, overlap)
-            planes = self._encode(torch.from_numpy(np.stack(values)), overlap)
-            t_enc = (time.perf_counter() - t0) * 1e3 / len(items)
-            return [self._one(planes, b, vol, params, {"encode_ms": t_enc, "mask_ms": t_mask},
-                              masks[b], indexes[b], noise[b])
-                    for b, (vol, params) in enumerate(items)]
+            noise, lane = self._noise_plan(indexes, params, overlap)
+            try:
+                planes = self._encode(torch.from_numpy(np.stack(values)), overlap)
+                t_enc = (time.perf_counter() - t0) * 1e3 / len(items)
+                return [self._one(planes, b, vol, p, {"encode_ms": t_enc, "mask_ms": t_mask},
+                                  masks[b], indexes[b], noise[b])
+                        for b, (vol, p) in enumerate(items)]
+            except BaseException:
+                if lane is not None:
+                    lane.result()  # it writes into this thread's kept buffer: let it end
+                raise
 
     def _encode(self, x: torch.Tensor, overlap: bool) -> torch.Tensor:
         """The encoder, on one torch thread fewer while the noise lane draws (`overlap`)."""
@@ -384,14 +390,16 @@ class Detector:
             torch.set_num_threads(threads)
 
     def _noise_plan(self, indexes: Sequence[np.ndarray], params: Sequence[DetectParams],
-                    overlap: bool) -> list[Callable[[], torch.Tensor] | None]:
+                    overlap: bool
+                    ) -> tuple[list[Callable[[], torch.Tensor] | None], Future | None]:
         """Per item, a function that returns its latent noise (None for a deterministic
         model): with `overlap` the noise lane starts drawing it here (so that it runs
         while the encoder does) and the function draws what is left in the calling
         thread; else the function draws it on the noise pool. Written into this thread's
-        kept buffer when all of it fits."""
+        kept buffer when all of it fits. Also returns the lane's job (None without
+        `overlap`)."""
         if not self.model.stochastic:
-            return [None] * len(indexes)
+            return [None] * len(indexes), None
         latent = self.model.cfg.latent_dim
         shapes = [(len(ix), p.num_samples, latent) for ix, p in zip(indexes, params,
                                                                     strict=True)]
@@ -407,11 +415,11 @@ class Detector:
                     for a, n, shape in zip(starts, sizes, shapes, strict=False)]
         if not overlap:
             return [functools.partial(parallel_normal, shape, int(p.seed), out)
-                    for shape, p, out in zip(shapes, params, bufs, strict=True)]
+                    for shape, p, out in zip(shapes, params, bufs, strict=True)], None
         draws = [NoiseDraw(shape, int(p.seed), out)
                  for shape, p, out in zip(shapes, params, bufs, strict=True)]
-        _NOISE_LANE.submit(lambda: [d.draw_some() for d in draws])
-        return [d.result for d in draws]
+        lane = _NOISE_LANE.submit(lambda: [d.draw_some() for d in draws])
+        return [d.result for d in draws], lane
 
     def _one(self, planes, b, vol: TsdfVolume, params: DetectParams,
              timing: dict[str, float], mask: np.ndarray, index: np.ndarray,
@@ -469,7 +477,7 @@ class Detector:
         eps = None
         if self.model.stochastic:
             if noise is None:
-                noise = self._noise_plan([index], [params], overlap=False)[0]
+                noise = self._noise_plan([index], [params], overlap=False)[0][0]
             eps = noise()
         out = self.model.sample_grasps(points, feats, n, float(params.temperature), None,
                                        factored=self.factored, eps=eps)

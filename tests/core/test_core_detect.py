@@ -386,3 +386,23 @@ def test_noise_overlapped_with_the_encoder_gives_the_same_grasps(versions, monke
             assert torch.get_num_threads() == workers
         finally:
             torch.set_num_threads(threads)
+
+
+def test_a_failed_detect_leaves_the_noise_lane_and_buffer_clean(versions, monkeypatch):
+    """An error after the lane started drawing (here: in the encoder) propagates, and the
+    next detect in the same thread (same kept buffer) gets exactly its own noise."""
+    m = versions["vgiga-cvae"]
+    vol, p = TsdfVolume(demo_tsdf()), DetectParams(num_samples=10, min_quality=0.0, seed=6)
+    expected = _key(m.detect(vol, p))
+    monkeypatch.setattr(inference, "overlap_noise", lambda normals: True)
+    det = Detector(m.model, m.detector.cfg)
+    real = m.model.encode
+
+    def broken(x):
+        raise RuntimeError("encoder failed")
+
+    monkeypatch.setattr(m.model, "encode", broken)
+    with pytest.raises(RuntimeError, match="encoder failed"):
+        det.detect(vol, dataclasses.replace(p, seed=99))
+    monkeypatch.setattr(m.model, "encode", real)
+    assert _key(det.detect(vol, p)) == expected
