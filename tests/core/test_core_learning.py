@@ -12,7 +12,7 @@ from vgiga.checkpoint import CheckpointConfig, export_model, load_model_version
 from vgiga.dataset import GraspDataset, read_dataset
 from vgiga.grasps import DetectParams, TsdfVolume
 from vgiga.models import build_model, default_config
-from vgiga.synthetic import Box, analytic_tsdf, write_dataset
+from vgiga.synthetic import MAX_DEPTH, Box, analytic_tsdf, write_dataset
 from vgiga_proto import grid
 
 
@@ -55,8 +55,16 @@ def test_trained_model_prefers_grasps_on_objects(tmp_path):
     near, far = dist < 0.02, dist > 0.06  # far: the bare table, away from every box
     assert near.sum() > 100 and far.sum() > near.sum()
     assert q[near].mean() > q[far].mean() + 0.2, (q[near].mean(), q[far].mean())
+    # A grasp succeeds up to MAX_DEPTH in front of a face (the label rule of
+    # vgiga.synthetic.trial), and a detected centre is a voxel centre, up to half a voxel
+    # diagonal from the grasp point it stands for: so "on a box" is this far at most.
+    on_box = MAX_DEPTH + grid.VOXEL_SIZE * np.sqrt(3) / 2
+    base_rate = (dist < on_box).mean()
+    assert base_rate < 0.5, base_rate
     res = m.detect(vol, DetectParams(min_quality=0.0, max_grasps=5))
     top = grid.voxel_centers(np.array([g.center for g in res.grasps]))
     assert len(top) == 5
-    # the best-ranked grasps are on the boxes, although most band centres are not
-    assert (np.min([b.sdf(top) for b in boxes], axis=0) < 0.04).sum() >= 4
+    # The best-ranked grasps are on the boxes, although most band centres are not (all 5
+    # by chance: probability < 0.5 ** 5 = 0.03).
+    top_dist = np.min([b.sdf(top) for b in boxes], axis=0)
+    assert (top_dist < on_box).all(), (top_dist, on_box)
