@@ -379,7 +379,13 @@ class Detector:
                 raise
 
     def _encode(self, x: torch.Tensor, overlap: bool) -> torch.Tensor:
-        """The encoder, on one torch thread fewer while the noise lane draws (`overlap`)."""
+        """The encoder, on one torch thread fewer while the noise lane draws (`overlap`).
+
+        torch's intra-op thread count is per thread once a thread has made its first torch
+        call; set_num_threads changes the calling thread's count and the process default
+        that new threads take. So this window lowers that default for a moment too: a
+        thread that makes its first torch call in it keeps one thread fewer (the service's
+        workers take their count at start for this reason)."""
         threads = torch.get_num_threads()
         if not overlap or threads < 2:
             return self.model.encode(x)

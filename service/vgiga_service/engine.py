@@ -20,6 +20,8 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 
+import torch
+
 from vgiga.grasps import DetectParams, DetectResult, TsdfVolume
 from vgiga_service.errors import ErrorKind, ServiceError
 from vgiga_service.metrics import ServiceMetrics
@@ -163,6 +165,11 @@ class InferenceEngine:
         self._queue.extend(keep)
 
     def _work(self) -> None:
+        # torch's intra-op thread count is per thread, taken from the process's setting at
+        # the thread's first torch call, and a detect lowers that setting for a moment
+        # (`vgiga.inference.Detector`: the encoder beside the noise lane): take it now,
+        # at start, so that a worker's first request cannot catch it lowered for good.
+        torch.get_num_threads()
         while (batch := self._take_batch()) is not None:
             try:
                 self._run_batch(batch)

@@ -94,6 +94,39 @@ class _SlowModel:
         return [f"r{p.seed}" for _, p in items]
 
 
+class _ThreadCountModel:
+    """Answers with the torch thread count of the thread that ran it."""
+
+    def detect(self, vol: TsdfVolume, params: DetectParams) -> int:
+        import torch
+
+        return torch.get_num_threads()
+
+
+def test_engine_workers_keep_the_thread_count_they_started_with() -> None:
+    """A worker takes torch's thread count at start: the process setting lowered later
+    for a moment (as a detect's encoder does beside the noise lane) does not stick to a
+    worker whose first request comes in that moment."""
+    import torch
+
+    from vgiga_service.repository import LoadedVersion
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    engine = InferenceEngine(workers=1, max_batch=1, max_queue=4)
+    try:
+        engine.start()
+        time.sleep(0.2)  # the worker has started
+        torch.set_num_threads(1)
+        entry = LoadedVersion("m", 1, _ThreadCountModel(), Path("."), (), 0.0)
+        vol = TsdfVolume(np.zeros((40, 40, 40), np.float32))
+        got = asyncio.run(engine.run(entry, vol, DetectParams(), None))
+        assert got.result == 2
+    finally:
+        torch.set_num_threads(threads)
+        engine.stop()
+
+
 def test_engine_batches_what_is_queued_and_drops_expired_requests() -> None:
     from vgiga_service.repository import LoadedVersion
 
