@@ -10,8 +10,10 @@ the work) and minor page faults per detect, the same for the straightforward com
 (bilinear sampling at every centre and the full decoder for every sample) with a check
 that both give the same grasps, peak RSS, the FLOPs of one detect (torch's FLOP counter:
 convolutions and matmuls) and the fraction of the CPU's peak they reach (peak = cores x
-clock x 64 fp32 FLOPs per cycle for AVX-512 with two FMA units, 32 with AVX2; a measured
-large-sgemm rate is printed beside it).
+the nominal clock of /proc/cpuinfo x 64 fp32 FLOPs per cycle for AVX-512 with two FMA
+units, 32 with AVX2, 16 on AMD Zen 1 / Zen+, whose AVX2 units are 128 bits wide; a boost
+clock can exceed it) and of the large-sgemm rate measured at start (%sgemm: the machine's
+practical peak in that minute).
 
 Without --model a seeded, randomly initialised vgiga checkpoint is used (the cost of a
 network does not depend on its weights; the number of grasps that survive NMS does, so
@@ -52,14 +54,25 @@ INPLACE_MM = {torch.ops.aten.addmm_: _addmm_inplace_flops}
 
 
 def cpu_peak_gflops(threads: int) -> tuple[float, str]:
-    flags, mhz = "", 0.0
+    flags, mhz, vendor, family, model = "", 0.0, "", -1, -1
     with open("/proc/cpuinfo") as f:
         for line in f:
-            if line.startswith("flags") and not flags:
-                flags = line
-            if line.startswith("cpu MHz") and not mhz:
-                mhz = float(line.split(":")[1])
+            key, _, value = (part.strip() for part in line.partition(":"))
+            if key == "flags" and not flags:
+                flags = value
+            elif key == "cpu MHz" and not mhz:
+                mhz = float(value)
+            elif key == "vendor_id" and not vendor:
+                vendor = value
+            elif key == "cpu family" and family < 0:
+                family = int(value)
+            elif key == "model" and model < 0:
+                model = int(value)
+    # FP32 FLOP per cycle and core: two FMA units of the widest vector length. AMD's Zen 1
+    # and Zen+ (family 23, models below 0x30) run AVX2 on 128-bit units: half the rate.
     per_cycle = 64 if "avx512f" in flags else 32 if "avx2" in flags else 8
+    if vendor == "AuthenticAMD" and family == 23 and model < 0x30:
+        per_cycle = 16
     return threads * mhz / 1e3 * per_cycle, (
         f"{threads} cores x {mhz / 1e3:.2f} GHz x {per_cycle} FLOP/cycle")
 
@@ -113,7 +126,7 @@ def main() -> int:
     print("C allocator keeps freed memory (vgiga.inference.retain_freed_memory): "
           f"{'on' if retain_freed_memory() else 'off'}")
     print(f"{'n':>3} {'path':>16} {'p50 ms':>8} {'p90 ms':>8} {'cpu ms':>7} {'faults':>6}  "
-          f"stages (median ms){'':>30} GFLOP  %peak  grasps")
+          f"stages (median ms){'':>30} GFLOP  %peak %sgemm  grasps")
     for n in args.samples:
         params = DetectParams(num_samples=n, seed=0, min_quality=0.5)
         for det in (fast, slow):
@@ -154,7 +167,8 @@ def main() -> int:
             print(f"{n:>3} {label:>16} {p50:8.1f} {p90:8.1f} {np.median(cpu[key]):7.1f} "
                   f"{np.median(faults[key]):6.0f}  "
                   f"{st:<48} {gflop:5.2f} "
-                  f"{100 * gflop / (p50 / 1e3) / peak:5.1f}  {len(res_fast.grasps)}")
+                  f"{100 * gflop / (p50 / 1e3) / peak:5.1f} "
+                  f"{100 * gflop / (p50 / 1e3) / sgemm:6.1f}  {len(res_fast.grasps)}")
         print(f"{'':>3} {'same grasps':>16} {same}")
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak RSS {rss:.0f} MiB (whole process, both paths)")
