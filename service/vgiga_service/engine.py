@@ -73,10 +73,17 @@ class InferenceEngine:
         self._threads: list[threading.Thread] = []
 
     def start(self) -> None:
+        """Start the workers; returns once each has taken its torch thread count."""
+        ready = []
         for i in range(self.workers):
-            t = threading.Thread(target=self._work, name=f"vgiga-infer-{i}", daemon=True)
+            started = threading.Event()
+            t = threading.Thread(target=self._work, args=(started,), name=f"vgiga-infer-{i}",
+                                 daemon=True)
             t.start()
             self._threads.append(t)
+            ready.append(started)
+        for started in ready:
+            started.wait()
 
     def stop(self, timeout: float = 30.0) -> None:
         """Finish what is queued and running, then end the workers."""
@@ -164,12 +171,13 @@ class InferenceEngine:
         self._queue.clear()
         self._queue.extend(keep)
 
-    def _work(self) -> None:
+    def _work(self, started: threading.Event) -> None:
         # torch's intra-op thread count is per thread, taken from the process's setting at
         # the thread's first torch call, and a detect lowers that setting for a moment
         # (`vgiga.inference.Detector`: the encoder beside the noise lane): take it now,
         # at start, so that a worker's first request cannot catch it lowered for good.
         torch.get_num_threads()
+        started.set()
         while (batch := self._take_batch()) is not None:
             try:
                 self._run_batch(batch)

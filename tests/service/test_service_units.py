@@ -115,8 +115,7 @@ def test_engine_workers_keep_the_thread_count_they_started_with() -> None:
     torch.set_num_threads(2)
     engine = InferenceEngine(workers=1, max_batch=1, max_queue=4)
     try:
-        engine.start()
-        time.sleep(0.2)  # the worker has started
+        engine.start()  # returns once the worker has taken its count
         torch.set_num_threads(1)
         entry = LoadedVersion("m", 1, _ThreadCountModel(), Path("."), (), 0.0)
         vol = TsdfVolume(np.zeros((40, 40, 40), np.float32))
