@@ -13,7 +13,9 @@ convolutions and matmuls) and the fraction of the CPU's peak they reach (peak = 
 the nominal clock of /proc/cpuinfo x 64 fp32 FLOPs per cycle for AVX-512 with two FMA
 units, 32 with AVX2, 16 on AMD Zen 1 / Zen+, whose AVX2 units are 128 bits wide; a boost
 clock can exceed it) and of the large-sgemm rate measured at start (%sgemm: the machine's
-practical peak in that minute).
+practical peak in that minute), and the sgemm floor: the time those FLOPs would take at
+that sgemm rate (a lower bound for any schedule of this network on this machine, before
+the latent noise and the post-processing).
 
 Without --model a seeded, randomly initialised vgiga checkpoint is used (the cost of a
 network does not depend on its weights; the number of grasps that survive NMS does, so
@@ -126,7 +128,7 @@ def main() -> int:
     print("C allocator keeps freed memory (vgiga.inference.retain_freed_memory): "
           f"{'on' if retain_freed_memory() else 'off'}")
     print(f"{'n':>3} {'path':>16} {'p50 ms':>8} {'p90 ms':>8} {'cpu ms':>7} {'faults':>6}  "
-          f"stages (median ms){'':>30} GFLOP  %peak %sgemm  grasps")
+          f"stages (median ms){'':>30} GFLOP  %peak %sgemm floor ms  grasps")
     for n in args.samples:
         params = DetectParams(num_samples=n, seed=0, min_quality=0.5)
         for det in (fast, slow):
@@ -163,12 +165,13 @@ def main() -> int:
                 "n": n, "path": label, "p50_ms": p50, "p90_ms": p90,
                 "cpu_ms": float(np.median(cpu[key])), "faults": float(np.median(faults[key])),
                 "stages_ms": {s: float(np.median(v)) for s, v in stages[key].items()},
-                "gflop": gflop, "same_grasps": same})
+                "gflop": gflop, "sgemm_floor_ms": 1e3 * gflop / sgemm, "same_grasps": same})
             print(f"{n:>3} {label:>16} {p50:8.1f} {p90:8.1f} {np.median(cpu[key]):7.1f} "
                   f"{np.median(faults[key]):6.0f}  "
                   f"{st:<48} {gflop:5.2f} "
                   f"{100 * gflop / (p50 / 1e3) / peak:5.1f} "
-                  f"{100 * gflop / (p50 / 1e3) / sgemm:6.1f}  {len(res_fast.grasps)}")
+                  f"{100 * gflop / (p50 / 1e3) / sgemm:6.1f} {1e3 * gflop / sgemm:8.1f}  "
+                  f"{len(res_fast.grasps)}")
         print(f"{'':>3} {'same grasps':>16} {same}")
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak RSS {rss:.0f} MiB (whole process, both paths)")
