@@ -186,7 +186,7 @@ class LocalDecoder(nn.Module):
         w = torch.cat([fc.weight for fc in self.fc_c], dim=0)
         b = torch.cat([fc.bias for fc in self.fc_c], dim=0)
         proj = c.new_empty(c.shape[0], k + 1, self.fc_p.out_features)
-        torch.addmm(b, c, w.t(), out=proj[:, :k].view(c.shape[0], -1))
+        torch.addmm(b, c, w.t(), out=proj[:, :k].view(c.shape[0], k * proj.shape[-1]))
         proj[:, 0] += self.fc_p(p)
         if z_mean is not None:
             assert self.fc_z is not None
@@ -203,7 +203,7 @@ class LocalDecoder(nn.Module):
         n, s, _ = z.shape
         hidden = proj.shape[-1]
         assert self.fc_z is not None
-        flat = torch.mm(z.reshape(n * s, -1), self.fc_z.weight.t())
+        flat = torch.mm(z.reshape(n * s, z.shape[-1]), self.fc_z.weight.t())
         h = flat.view(n, s, hidden)
         relu_buf = torch.empty_like(flat)
         mid = torch.empty_like(flat)
@@ -218,5 +218,5 @@ class LocalDecoder(nn.Module):
         if out is None:
             out = flat.new_empty(n, s, self.fc_out.out_features)
         torch.addmm(self.fc_out.bias, flat, self.fc_out.weight.t(),
-                    out=out.view(n * s, -1))
+                    out=out.view(n * s, self.fc_out.out_features))
         return out

@@ -275,6 +275,24 @@ def test_inference_kernels_give_the_same_planes(versions):
                                    plain.conv_in(x[:, None]).numpy(), atol=1e-6)
 
 
+@pytest.mark.parametrize("name", ["giga", "vgiga", "vgiga-cvae"])
+@pytest.mark.parametrize("factored", [True, False])
+def test_a_grid_with_no_grasp_centre_gives_no_grasps(versions, name, factored):
+    """A camera that saw nothing (every voxel 0, 'unobserved') or only the inside of an
+    object has no band centre: no grasps, not an error, alone or in a batch."""
+    m = versions[name]
+    det = m.detector if factored else Detector(m.model, m.detector.cfg, factored=False)
+    p = DetectParams(num_samples=10, min_quality=0.0, seed=1)
+    for values in (np.zeros((40, 40, 40), np.float32), np.full((40, 40, 40), 0.25, np.float32)):
+        assert not centre_mask(values, det.cfg).any()
+        res = det.detect(TsdfVolume(values), dataclasses.replace(p, include_mesh=True))
+        assert res.grasps == []
+    real = (TsdfVolume(demo_tsdf()), p)
+    batch = det.detect_batch([(TsdfVolume(np.zeros((40, 40, 40), np.float32)), p), real])
+    assert batch[0].grasps == [] and _key(batch[1]) == _key(det.detect(*real))
+    assert batch[1].grasps
+
+
 @pytest.mark.parametrize("name", ["giga", "vgiga-cvae"])
 def test_fast_detect_equals_the_straightforward_detector(versions, name):
     m = versions[name]
