@@ -207,12 +207,16 @@ class InferenceEngine:
             else:
                 results = model.detect_batch([(j.volume, j.params) for j in live])
         except Exception as exc:  # a failing model must not kill the worker
-            log.exception("inference failed for %s version %d", live[0].entry.name,
-                          live[0].entry.version)
-            err = ServiceError(ErrorKind.INTERNAL, f"inference failed: {type(exc).__name__}: "
-                               f"{exc}")
+            if len(live) == 1:
+                self._fail(live[0], exc)
+                return
+            # One bad request must not fail the others batched with it: each is run
+            # alone (a batched request gets the grasps it gets alone), and only the
+            # ones that fail alone fail.
+            log.warning("batch of %d failed (%s: %s); running its requests one by one",
+                        len(live), type(exc).__name__, exc)
             for job in live:
-                job.future.set_exception(err)
+                self._run_one(job, now)
             return
         inference_ms = (time.perf_counter() - t0) * 1000.0
         if self.metrics is not None:
@@ -220,3 +224,22 @@ class InferenceEngine:
         for job, result in zip(live, results, strict=True):
             job.future.set_result(EngineResult(result, (now - job.enqueued) * 1000.0,
                                                inference_ms, len(live)))
+
+    def _run_one(self, job: _Job, now: float) -> None:
+        t0 = time.perf_counter()
+        try:
+            result = job.entry.model.detect(job.volume, job.params)
+        except Exception as exc:
+            self._fail(job, exc)
+            return
+        if self.metrics is not None:
+            self.metrics.batch_size.observe(1)
+        job.future.set_result(EngineResult(result, (now - job.enqueued) * 1000.0,
+                                           (time.perf_counter() - t0) * 1000.0, 1))
+
+    @staticmethod
+    def _fail(job: _Job, exc: Exception) -> None:
+        log.error("inference failed for %s version %d", job.entry.name, job.entry.version,
+                  exc_info=exc)
+        job.future.set_exception(ServiceError(
+            ErrorKind.INTERNAL, f"inference failed: {type(exc).__name__}: {exc}"))

@@ -154,6 +154,51 @@ def test_engine_batches_what_is_queued_and_drops_expired_requests() -> None:
     assert out[2].batch_size == 3
 
 
+class _OneBadRequestModel(_SlowModel):
+    """Fails any call that includes the request with seed 13, as a model that cannot
+    handle one input fails the whole batch it is in."""
+
+    def detect(self, vol: TsdfVolume, params: DetectParams) -> str:
+        if params.seed == 13:
+            raise RuntimeError("cannot handle this grid")
+        return super().detect(vol, params)
+
+    def detect_batch(self, items: list) -> list[str]:
+        self.calls.append(len(items))
+        if any(p.seed == 13 for _, p in items):
+            raise RuntimeError("cannot handle this grid")
+        return [f"r{p.seed}" for _, p in items]
+
+
+def test_one_failing_request_does_not_fail_the_others_in_its_batch() -> None:
+    from vgiga_service.repository import LoadedVersion
+
+    model = _OneBadRequestModel()
+    entry = LoadedVersion("m", 1, model, Path("."), (), 0.0)
+    engine = InferenceEngine(workers=1, max_batch=4, max_queue=8)
+    engine.start()
+    vol = TsdfVolume(np.zeros((40, 40, 40), np.float32))
+
+    async def scenario() -> list:
+        first = asyncio.ensure_future(engine.run(entry, vol, DetectParams(seed=0), None))
+        await asyncio.sleep(0.2)  # the worker now blocks on request 0
+        rest = [asyncio.ensure_future(engine.run(entry, vol, DetectParams(seed=s), None))
+                for s in (1, 13, 2)]
+        await asyncio.sleep(0.2)
+        model.gate.set()
+        return await asyncio.gather(first, *rest, return_exceptions=True)
+
+    try:
+        out = asyncio.run(scenario())
+    finally:
+        engine.stop()
+    assert [out[i].result for i in (0, 1, 3)] == ["r0", "r1", "r2"]
+    assert isinstance(out[2], ServiceError) and out[2].kind is ErrorKind.INTERNAL
+    assert "cannot handle this grid" in str(out[2])
+    assert model.calls == [1, 3, 1, 1]  # the batch of 3 failed; 1 and 2 then ran alone
+    assert out[1].batch_size == 1 and out[3].batch_size == 1
+
+
 def test_reload_keeps_the_old_version_when_the_new_one_fails(tmp_path: Path) -> None:
     write_version(tmp_path, "vgiga", 1, seed=0)
     repo = ModelRepository(tmp_path)
