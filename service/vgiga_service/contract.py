@@ -107,12 +107,18 @@ class DetectOutcome:
 # --- scalar fields --------------------------------------------------------------------
 
 
+def _bound(v: float) -> str:
+    """A range bound as the caller should read it: integers exactly (2^63 - 1, not
+    9.22337e+18), other numbers in short form."""
+    return str(v) if isinstance(v, int) else f"{v:g}"
+
+
 def _check_range(spec: FieldSpec, value: float) -> None:
     if spec.lo is not None and (value < spec.lo or (spec.lo_open and value == spec.lo)):
         op = ">" if spec.lo_open else ">="
-        raise invalid(spec.name, f"must be {op} {spec.lo:g}, got {value!r}")
+        raise invalid(spec.name, f"must be {op} {_bound(spec.lo)}, got {value!r}")
     if spec.hi is not None and value > spec.hi:
-        raise invalid(spec.name, f"must be <= {spec.hi:g}, got {value!r}")
+        raise invalid(spec.name, f"must be <= {_bound(spec.hi)}, got {value!r}")
 
 
 def _as_int(spec: FieldSpec, value: Any, from_text: bool) -> int:
@@ -255,7 +261,25 @@ def grid_from_bytes(data: bytes, field_name: str = "tsdf") -> np.ndarray:
 
 
 def grid_from_npy(data: bytes) -> np.ndarray:
-    """A .npy file's bytes, loaded without pickle; any float32 byte order."""
+    """A .npy file's bytes, loaded without pickle; any float32 byte order. The header's
+    shape and dtype are checked before any data is read, so a header that declares a
+    huge array costs nothing."""
+    stream = io.BytesIO(data)
+    try:
+        major, _ = np.lib.format.read_magic(stream)
+        read_header = (np.lib.format.read_array_header_1_0 if major == 1
+                       else np.lib.format.read_array_header_2_0)
+        shape, _, dtype = read_header(stream)
+    except (ValueError, EOFError) as exc:
+        if data[:4] == b"PK\x03\x04":  # a zip: np.savez's .npz
+            raise invalid("tsdf", "a .npy file must hold one array, not an archive") from None
+        raise invalid("tsdf", f"not a .npy file ({exc})") from None
+    if dtype.hasobject:
+        raise invalid("tsdf", "not a readable .npy array without pickle (an object array)")
+    if dtype.kind != "f" or dtype.itemsize != 4:
+        raise invalid("tsdf.dtype", f"must be float32, got {dtype.name}")
+    if tuple(shape) != grid.SHAPE:
+        raise invalid("tsdf.shape", f"must be {list(grid.SHAPE)}, got {list(shape)}")
     try:
         arr = np.load(io.BytesIO(data), allow_pickle=False)
     except ValueError as exc:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import base64
 import gzip
+import io
 import json
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -232,6 +233,28 @@ def test_rest_only_rows(kw: dict, status: int, blamed: str, server: Server) -> N
     code, body, _ = rest_error(server, **kw)
     assert code == status, body
     assert body["error"]["field"] == blamed
+
+
+def _npy(shape: tuple, descr: str, data: bytes) -> bytes:
+    out = io.BytesIO()
+    np.lib.format.write_array_header_1_0(out, {"descr": descr, "fortran_order": False,
+                                               "shape": shape})
+    return out.getvalue() + data
+
+
+@pytest.mark.parametrize(("body", "blamed", "words"), [
+    # a header that declares 8 * 10^18 bytes: refused from the header, nothing allocated
+    (_npy((10**6, 10**6, 10**6), "<f4", bytes(1000)), "tsdf.shape", "got [1000000,"),
+    (_npy((40, 40, 40), "<f8", bytes(1000)), "tsdf.dtype", "float64"),
+    (_npy((40, 40, 40), "<f4", bytes(100)), "tsdf", "not a readable"),
+    (b"PK\x03\x04" + bytes(100), "tsdf", "archive"),
+])
+def test_npy_header_is_checked_before_the_data(server: Server, body: bytes, blamed: str,
+                                               words: str) -> None:
+    code, err, _ = rest_error(server, content=body,
+                              headers={"Content-Type": "application/x-npy"})
+    assert code == 422 and err["error"]["field"] == blamed, err
+    assert words in err["error"]["message"], err
 
 
 def test_pickled_npy_is_refused(server: Server, tsdf: np.ndarray, tmp_path: Path) -> None:

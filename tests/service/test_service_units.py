@@ -34,6 +34,8 @@ def test_request_schema_is_the_field_table() -> None:
     ({"include_mesh": "maybe"}, True, "include_mesh: must be true or false, got 'maybe'"),
     ({"origin": "1,2"}, True, "origin: must be 3 numbers (x, y, z), got ['1', '2']"),
     ({"nope": 1}, False, "nope: unknown field; known fields: tsdf, origin,"),
+    ({"seed": 2**63}, False, "seed: must be <= 9223372036854775807, got"),
+    ({"version": "2147483648"}, True, "version: must be <= 2147483647, got"),
 ])
 def test_field_errors_name_the_field(raw: dict, from_text: bool, message: str) -> None:
     with pytest.raises(ServiceError) as e:
