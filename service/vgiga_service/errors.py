@@ -20,6 +20,7 @@ class ErrorKind(enum.Enum):
     UNSUPPORTED_MEDIA_TYPE = ("unsupported_media_type", 415, grpc.StatusCode.INVALID_ARGUMENT)
     TOO_LARGE = ("too_large", 413, grpc.StatusCode.RESOURCE_EXHAUSTED)
     NOT_FOUND = ("not_found", 404, grpc.StatusCode.NOT_FOUND)
+    METHOD_NOT_ALLOWED = ("method_not_allowed", 405, grpc.StatusCode.UNIMPLEMENTED)
     UNAVAILABLE = ("unavailable", 503, grpc.StatusCode.UNAVAILABLE)
     DEADLINE_EXCEEDED = ("deadline_exceeded", 504, grpc.StatusCode.DEADLINE_EXCEEDED)
     UNAUTHENTICATED = ("unauthenticated", 401, grpc.StatusCode.UNAUTHENTICATED)

@@ -209,6 +209,7 @@ class InferenceServicer(oip_pb2_grpc.GRPCInferenceServiceServicer, _Guarded):
                     values = getattr(t.contents, attr) if attr else None
                     tensors.append(oip.tensor_from_list(t.name, t.datatype, shape, values))
             params = oip.params_from_proto(request.parameters)
+            oip.check_outputs([o.name for o in request.outputs])
             req = oip.request_from_tensors(tensors, params, request.model_name,
                                            request.model_version or None)
             out = await self.service.detect(req, rid, deadline=_deadline(context),

@@ -19,6 +19,7 @@ extension, and gRPC) parse into `OipTensor`s and use the functions here.
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -56,13 +57,14 @@ class OipTensor:
     array: np.ndarray  # flat, little-endian, of the datatype
 
 
-def _nbytes(datatype: str, shape: list[int], where: str) -> int:
-    if datatype not in DTYPES:
+def _nbytes(datatype: Any, shape: list[Any], where: str) -> int:
+    if not isinstance(datatype, str) or datatype not in DTYPES:
         raise invalid(f"{where}.datatype", f"unsupported datatype {datatype!r} (supported: "
                       f"{', '.join(DTYPES)})")
-    if any((not isinstance(s, int)) or s < 0 for s in shape):
+    if any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in shape):
         raise invalid(f"{where}.shape", f"must be non-negative integers, got {shape!r}")
-    return int(np.prod(shape, dtype=np.int64)) * np.dtype(DTYPES[datatype]).itemsize
+    # Python integers: a shape whose product overflows int64 is still just too large
+    return math.prod(shape) * np.dtype(DTYPES[datatype]).itemsize
 
 
 def tensor_from_bytes(name: str, datatype: str, shape: list[int], data: bytes) -> OipTensor:
@@ -176,15 +178,22 @@ def output_tensors(out: DetectOutcome) -> list[OipTensor]:
     return tensors
 
 
+def check_outputs(requested: list[str]) -> None:
+    """Refuse unknown output names before any inference is spent on the request."""
+    known = {n for n, _, _ in OUTPUTS}
+    for name in requested:
+        if name not in known:
+            raise invalid(f"outputs[{name}]", "unknown output; outputs are "
+                          f"{', '.join(n for n, _, _ in OUTPUTS)}")
+
+
 def select_outputs(tensors: list[OipTensor], requested: list[str]) -> list[OipTensor]:
-    """The outputs the client asked for (all of them when it named none)."""
+    """The outputs the client asked for (all of them when it named none); a requested
+    output the result does not have (no mesh, no width for this model) is left out."""
+    check_outputs(requested)
     if not requested:
         return tensors
     by_name = {t.name: t for t in tensors}
-    for name in requested:
-        if name not in by_name and name not in ("mesh_vertices", "mesh_faces", "grasp_width"):
-            raise invalid(f"outputs[{name}]", "unknown output; outputs are "
-                          f"{', '.join(n for n, _, _ in OUTPUTS)}")
     return [by_name[n] for n in requested if n in by_name]
 
 
@@ -209,6 +218,9 @@ def parse_rest_body(body: bytes, header_length: str | None) -> tuple[dict, list[
         raise invalid("body", f"the inference header is not valid JSON ({exc})") from None
     if not isinstance(doc, dict):
         raise invalid("body", "the inference header must be a JSON object")
+    if doc.get("id") is not None and not isinstance(doc["id"], str):
+        raise invalid("id", f"must be a string, got {doc['id']!r}")
+    _check_outputs_json(doc.get("outputs"))
     inputs = doc.get("inputs")
     if not isinstance(inputs, list):
         raise invalid("inputs", "must be a list of tensors")
@@ -219,7 +231,8 @@ def parse_rest_body(body: bytes, header_length: str | None) -> tuple[dict, list[
         name, dtype, shape = t["name"], t.get("datatype"), t.get("shape")
         if not isinstance(shape, list):
             raise invalid(f"inputs[{name}].shape", "must be a list of integers")
-        size = (t.get("parameters") or {}).get("binary_data_size")
+        size = _object(t.get("parameters"), f"inputs[{name}].parameters").get(
+            "binary_data_size")
         if size is None:
             tensors.append(tensor_from_list(name, dtype, shape, t.get("data")))
             continue
@@ -234,20 +247,49 @@ def parse_rest_body(body: bytes, header_length: str | None) -> tuple[dict, list[
     return doc, tensors
 
 
+def _object(value: Any, where: str) -> dict:
+    """An optional JSON object field: {} when absent."""
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise invalid(where, f"must be a JSON object, got {value!r}")
+    return value
+
+
+def _check_outputs_json(outputs: Any) -> None:
+    """The REST header's `outputs`: a list of {name, parameters?} with known names."""
+    if outputs is None:
+        return
+    if not isinstance(outputs, list):
+        raise invalid("outputs", f"must be a list of objects with a name, got {outputs!r}")
+    for i, o in enumerate(outputs):
+        if not isinstance(o, dict) or not isinstance(o.get("name"), str):
+            raise invalid(f"outputs[{i}]", "must be an object with a name")
+        par = _object(o.get("parameters"), f"outputs[{o['name']}].parameters")
+        if not isinstance(par.get("binary_data", False), bool):
+            raise invalid(f"outputs[{o['name']}].parameters.binary_data",
+                          f"must be true or false, got {par['binary_data']!r}")
+    check_outputs([o["name"] for o in outputs])
+
+
 def rest_response(out: DetectOutcome, doc: dict, params: Mapping[str, Any]
                   ) -> tuple[bytes, int | None]:
-    """The OIP REST infer answer, and the JSON header's length when outputs are binary."""
-    requested = [o for o in doc.get("outputs") or [] if isinstance(o, dict)]
-    outputs = select_outputs(output_tensors(out), [o.get("name") for o in requested])
-    binary = params.get("binary_data_output") == "true" or any(
-        (o.get("parameters") or {}).get("binary_data") for o in requested)
+    """The OIP REST infer answer, and the JSON header's length when any output is binary.
+
+    An output is binary when its own `parameters.binary_data` says so, else when the
+    request parameter `binary_data_output` does (the binary tensor extension's rule)."""
+    requested = doc.get("outputs") or []
+    outputs = select_outputs(output_tensors(out), [o["name"] for o in requested])
+    default = params.get("binary_data_output") == "true"
+    per_output = {o["name"]: bool(o["parameters"]["binary_data"]) for o in requested
+                  if "binary_data" in (o.get("parameters") or {})}
     head: dict[str, Any] = {"model_name": out.model.name, "model_version": str(out.model.version),
                             "id": out.request_id, "parameters": response_parameters(out),
                             "outputs": []}
     blobs = []
     for t in outputs:
         entry: dict[str, Any] = {"name": t.name, "datatype": t.datatype, "shape": t.shape}
-        if binary:
+        if per_output.get(t.name, default):
             data = t.array.tobytes()
             entry["parameters"] = {"binary_data_size": len(data)}
             blobs.append(data)
@@ -255,7 +297,7 @@ def rest_response(out: DetectOutcome, doc: dict, params: Mapping[str, Any]
             entry["data"] = t.array.tolist()
         head["outputs"].append(entry)
     text = json.dumps(head, separators=(",", ":")).encode()
-    return (text + b"".join(blobs), len(text)) if binary else (text, None)
+    return (text + b"".join(blobs), len(text)) if blobs else (text, None)
 
 
 INPUTS = [("tsdf", "FP32", [40, 40, 40]), ("origin", "FP64", [3])]

@@ -11,9 +11,11 @@ import zlib
 from typing import Any
 
 from fastapi import FastAPI, Request
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import Response
 from prometheus_client import CONTENT_TYPE_LATEST
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 import vgiga
 from vgiga_service import oip
@@ -155,12 +157,30 @@ def create_app(service: Service) -> FastAPI:
         if request.url.path.startswith("/v2"):
             return _json_response({"error": err.message}, err.kind.http_status, headers)
         rid = getattr(request.state, "request_id", None)
+        if rid is not None:
+            headers["X-Request-Id"] = rid
         return _json_response({"error": err.to_json(), "request_id": rid},
                               err.kind.http_status, headers)
 
     @app.exception_handler(ServiceError)
     async def _service_error(request: Request, err: ServiceError) -> Response:
         return error_response(request, err)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(request: Request, err: StarletteHTTPException) -> Response:
+        """No such route, or not with this method: the documented error body too."""
+        where = f"{request.method} {request.url.path}"
+        if err.status_code == 404:
+            return error_response(request, ServiceError(
+                ErrorKind.NOT_FOUND, f"no endpoint {where} (see GET /docs)"))
+        if err.status_code == 405:
+            resp = error_response(request, ServiceError(
+                ErrorKind.METHOD_NOT_ALLOWED, f"method {request.method} is not allowed on "
+                f"{request.url.path}"))
+            if err.headers and "allow" in {k.lower() for k in err.headers}:
+                resp.headers.update(err.headers)
+            return resp
+        return await http_exception_handler(request, err)
 
     @app.exception_handler(RequestValidationError)
     async def _validation_error(request: Request, err: RequestValidationError) -> Response:

@@ -257,6 +257,22 @@ def test_npy_header_is_checked_before_the_data(server: Server, body: bytes, blam
     assert words in err["error"]["message"], err
 
 
+def test_error_answers_echo_the_request_id(server: Server) -> None:
+    code, body, headers = rest_error(server, {"max_grasps": 0},
+                                     headers={"X-Request-Id": "cell-7:try-2"})
+    assert code == 422 and body["request_id"] == "cell-7:try-2"
+    assert headers["x-request-id"] == "cell-7:try-2"
+
+
+def test_unknown_routes_and_methods_get_the_error_body(server: Server) -> None:
+    r = httpx.get(f"{server.url}/detect", timeout=30)
+    assert r.status_code == 405 and r.json()["error"]["code"] == "method_not_allowed"
+    assert r.headers["allow"] == "POST" and "GET" in r.json()["error"]["message"]
+    r = httpx.post(f"{server.url}/detekt", timeout=30, json={})
+    assert r.status_code == 404 and r.json()["error"]["code"] == "not_found"
+    assert "/detekt" in r.json()["error"]["message"]
+
+
 def test_pickled_npy_is_refused(server: Server, tsdf: np.ndarray, tmp_path: Path) -> None:
     arr = np.empty(1, dtype=object)
     arr[0] = {"evil": True}
@@ -286,6 +302,52 @@ def test_oip_bad_input_gives_the_same_message(server: Server, channel: grpc.Chan
         "inputs": [{"name": "tsdf", "datatype": "FP32", "shape": [40, 40, 40],
                     "data": [0.0] * 64000}]})
     assert r.status_code == 422 and r.json()["error"].startswith("max_grasps:")
+
+
+_TSDF_IN = {"name": "tsdf", "datatype": "FP32", "shape": [40, 40, 40], "data": [0.0] * 64000}
+
+
+@pytest.mark.parametrize(("doc", "blamed"), [
+    ({"id": 5, "inputs": [_TSDF_IN]}, "id"),
+    ({"inputs": [dict(_TSDF_IN, datatype=["FP32"])]}, "inputs[tsdf].datatype"),
+    ({"inputs": [dict(_TSDF_IN, parameters=[1])]}, "inputs[tsdf].parameters"),
+    ({"inputs": [dict(_TSDF_IN, shape=[2**70], data=[0.0])]}, "inputs[tsdf].data"),
+    ({"inputs": [dict(_TSDF_IN, shape=[40, 40, True])]}, "inputs[tsdf].shape"),
+    ({"inputs": [_TSDF_IN], "outputs": 5}, "outputs"),
+    ({"inputs": [_TSDF_IN], "outputs": [{"name": "grasp_position", "parameters": [1]}]},
+     "outputs[grasp_position].parameters"),
+    ({"inputs": [_TSDF_IN], "outputs": [{"name": "grasp_quality",
+                                         "parameters": {"binary_data": "yes"}}]},
+     "outputs[grasp_quality].parameters.binary_data"),
+    ({"inputs": [_TSDF_IN], "outputs": [{"name": "nope"}]}, "outputs[nope]"),
+])
+def test_oip_rest_malformed_header_is_422_naming_the_field(server: Server, doc: dict,
+                                                           blamed: str) -> None:
+    """Wrong JSON types anywhere in the inference header are the caller's error (not a
+    500), refused before any inference runs."""
+    r = httpx.post(f"{server.url}/v2/models/vgiga/infer", timeout=30, json=doc)
+    assert r.status_code == 422, r.text
+    assert r.json()["error"].startswith(f"{blamed}:"), r.text
+
+
+def test_oip_rest_binary_data_is_per_output(server: Server, tsdf: np.ndarray) -> None:
+    raw = tsdf.astype("<f4").tobytes()
+    head = json.dumps({
+        "parameters": dict(FAST),
+        "inputs": [{"name": "tsdf", "datatype": "FP32", "shape": [40, 40, 40],
+                    "parameters": {"binary_data_size": len(raw)}}],
+        "outputs": [{"name": "grasp_quality", "parameters": {"binary_data": True}},
+                    {"name": "grasp_position", "parameters": {"binary_data": False}}]}).encode()
+    r = httpx.post(f"{server.url}/v2/models/vgiga/infer", timeout=60, content=head + raw,
+                   headers={"Inference-Header-Content-Length": str(len(head)),
+                            "Content-Type": "application/octet-stream"})
+    assert r.status_code == 200, r.text
+    n = int(r.headers["inference-header-content-length"])
+    head = json.loads(r.content[:n])
+    quality, position = head["outputs"]
+    assert "data" not in quality and len(position["data"]) == 3 * quality["shape"][0]
+    assert quality["parameters"]["binary_data_size"] == len(r.content) - n == 8 * len(
+        position["data"]) // 3
 
 
 def test_control_endpoints_are_off_without_a_token(server: Server,
