@@ -59,12 +59,14 @@ for m in vgiga giga vgiga-cvae; do
       --out "$RUNS/ft/$m" --epochs "$EPOCHS" --batch-size 2 --grasps-per-item 32 --lr 2e-4 \
       --augment --seed 0
 done
+# versions are written once: rebuilding version 4 removes the shipped one first
+rm -rf models/vgiga/4 models/giga/4 models/vgiga-cvae/4
 for m in vgiga giga; do
   vgiga export "$RUNS/ft/$m" --repo models --name "$m" --version 4
 done
 vgiga calibrate "$RUNS/ft/vgiga-cvae/best" --dataset "$DATA/mixed9" --out models/vgiga-cvae/4
 rm -rf models/vgiga/3 models/giga/3 models/vgiga-cvae/3  # the shipped repository: version 4
-echo vgiga > models/default
+echo vgiga-cvae > models/default
 # the benchmark also runs the uncalibrated vgiga-cvae (same weights), from a copy
 EVAL_REPO="$RUNS/eval-repo"
 rm -rf "$EVAL_REPO" && cp -r models "$EVAL_REPO"

@@ -313,17 +313,25 @@ def load_model_version(path: Path) -> ModelVersion:
     )
 
 
-def export_run(run_dir: Path, repo: Path, name: str, version: str, which: str = "best"
-               ) -> Path:
+def export_run(run_dir: Path, repo: Path, name: str, version: str, which: str = "best",
+               replace: bool = False) -> Path:
     """Copy a training run's `best` or `last` checkpoint to `repo/name/version` (the
-    model-repository layout), validating it by loading it first."""
+    model-repository layout), validating it by loading it first. An existing version is
+    refused unless `replace`: a server answers for a version by number, and clients pin
+    it, so what a number names changes only on purpose."""
+    if not (version.isdigit() and int(version) >= 1 and version == str(int(version))):
+        raise CheckpointError(f"version must be a positive integer (the model repository's "
+                              f"version folders are 1, 2, ...), got {version!r}")
+    target = Path(repo) / name / version
+    if target.exists() and not replace:
+        raise CheckpointError(f"{target} already exists; a model version is written once "
+                              "(export as a new version, or pass --replace to overwrite it)")
     src = Path(run_dir) / which
     loaded = load_model_version(src)
     card = {k: v for k, v in loaded.card.items() if k not in ("name", "version", "sha256")}
     # the run folder's name, not this machine's path: cards ship with the repository
     card["exported_from"] = f"{src.resolve().parent.name}/{which}"
-    out = export_model(loaded.model, loaded.checkpoint_config, Path(repo) / name / version,
-                       card)
+    out = export_model(loaded.model, loaded.checkpoint_config, target, card)
     load_model_version(out).verify()
     return out
 
@@ -333,7 +341,7 @@ def export_command(args: Any) -> int:
 
     try:
         out = export_run(Path(args.run_dir), Path(args.repo), args.name, args.version,
-                         args.which)
+                         args.which, replace=args.replace)
     except CheckpointError as exc:
         print(f"error: {exc.reason}", file=sys.stderr)
         return 2

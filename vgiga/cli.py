@@ -56,17 +56,29 @@ def add_command(
     return parser
 
 
+def _missing_extra(exc: ModuleNotFoundError, extra: str | None,
+                   command: str) -> MissingExtraError | None:
+    """The error to show for a missing third-party module that an extra brings (the
+    subcommand's own extra first, then any other, e.g. `demo` also needs [service]);
+    None for any other missing module (a bug: re-raised)."""
+    missing = (exc.name or "").split(".")[0]
+    order = ([extra] if extra is not None else []) + [e for e in EXTRA_MODULES if e != extra]
+    for name in order:
+        if missing in EXTRA_MODULES[name]:
+            return MissingExtraError(
+                f"`vgiga {command}` needs the [{name}] extra (missing module {missing!r}). "
+                f"Install it with: pip install 'vgiga[{name}]'")
+    return None
+
+
 def _load_handler(handler: str, extra: str | None, command: str) -> Callable[..., int | None]:
     module_name, func_name = handler.split(":")
     try:
         module = importlib.import_module(module_name)
     except ModuleNotFoundError as exc:
-        missing = (exc.name or "").split(".")[0]
-        if extra is not None and missing in EXTRA_MODULES.get(extra, set()) | {"open3d"}:
-            raise MissingExtraError(
-                f"`vgiga {command}` needs the [{extra}] extra (missing module {missing!r}). "
-                f"Install it with: pip install 'vgiga[{extra}]'"
-            ) from exc
+        err = _missing_extra(exc, extra, command)
+        if err is not None:
+            raise err from exc
         raise
     return getattr(module, func_name)
 
@@ -101,6 +113,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 3
     try:
         code = func(args)
+    except ModuleNotFoundError as exc:  # handlers import their heavy modules lazily too
+        err = _missing_extra(exc, args._extra, args._command)
+        if err is None:
+            raise
+        print(f"error: {err}", file=sys.stderr)
+        return 3
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

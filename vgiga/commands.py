@@ -51,6 +51,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--version", required=True, help="version (directory name, e.g. 1)")
     e.add_argument("--which", choices=("best", "last"), default="best",
                    help="the best-validation-accuracy checkpoint or the last epoch's")
+    e.add_argument("--replace", action="store_true",
+                   help="overwrite an existing version (refused without it: versions are "
+                        "written once)")
 
     c = add_command(
         sub, "calibrate", handler="vgiga.calibrate:calibrate_command", extra="core",

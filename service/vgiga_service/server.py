@@ -1,8 +1,9 @@
 """One process, both transports: the HTTP server (uvicorn) and the gRPC server share one
 event loop and one `Service`.
 
-Signals: SIGTERM / SIGINT drain (readiness and gRPC health turn NOT_SERVING, new detect
-requests get 503 / UNAVAILABLE, requests in flight finish, then the process exits);
+Signals: SIGTERM / SIGINT drain (readiness and gRPC health turn NOT_SERVING, the
+listeners close so new connections are refused, requests in flight finish, then the
+process exits);
 SIGHUP rescans the whole model repository (like POST /models/{name}/reload for every
 model).
 """

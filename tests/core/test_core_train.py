@@ -53,6 +53,20 @@ def test_train_resume_equals_uninterrupted_and_exports(tiny_dataset, tmp_path, c
     assert m.card["departures_from_paper"] and m.card["sha256"] == m.digest
     assert "optimizer.safetensors" not in {p.name for p in (repo / "vg" / "3").iterdir()}
     m.verify()
+    # a version is written once: the same number again is refused, the files untouched
+    before = (repo / "vg" / "3" / "model_card.json").read_bytes()
+    capsys.readouterr()
+    assert main(["export", str(full), "--repo", str(repo), "--name", "vg", "--version",
+                 "3"]) == 2
+    assert "already exists" in capsys.readouterr().err
+    assert (repo / "vg" / "3" / "model_card.json").read_bytes() == before
+    assert main(["export", str(full), "--repo", str(repo), "--name", "vg", "--version",
+                 "3", "--replace"]) == 0
+    assert load_model_version(repo / "vg" / "3").card["exported_from"] == f"{full.name}/best"
+    for bad in ("v2", "0", "01"):
+        assert main(["export", str(full), "--repo", str(repo), "--name", "vg", "--version",
+                     bad]) == 2
+        assert "positive integer" in capsys.readouterr().err
 
 
 def test_train_refuses_to_overwrite_and_mismatched_resume(tiny_dataset, tmp_path, capsys):
