@@ -98,6 +98,9 @@ async def read_body(request: Request, limit: int) -> bytes:
             raise too_large
         if not d.eof:
             raise invalid("body", "the gzip stream is truncated")
+        if d.unused_data:
+            raise invalid("body", f"{len(d.unused_data)} bytes follow the gzip stream (send "
+                          "one gzip member and nothing after it)")
     elif encoding not in ("identity", ""):
         raise ServiceError(ErrorKind.UNSUPPORTED_MEDIA_TYPE, f"Content-Encoding {encoding!r} "
                            "is not supported (use gzip or none)", field="Content-Encoding")
@@ -215,6 +218,10 @@ def create_app(service: Service) -> FastAPI:
                 raise invalid("body", f"not valid JSON ({exc})") from None
             req = request_from_json(parsed)
         elif media in RAW_TYPES:
+            for key in request.query_params:
+                if len(request.query_params.getlist(key)) > 1:
+                    raise invalid(key, f"given {len(request.query_params.getlist(key))} "
+                                  "times in the query; give each field once")
             req = request_from_raw(body, media, dict(request.query_params))
         else:
             raise ServiceError(ErrorKind.UNSUPPORTED_MEDIA_TYPE, f"Content-Type {media!r} is "
