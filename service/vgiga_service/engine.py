@@ -226,6 +226,11 @@ class InferenceEngine:
                                                inference_ms, len(live)))
 
     def _run_one(self, job: _Job, now: float) -> None:
+        if job.deadline is not None and time.monotonic() >= job.deadline:
+            job.future.set_exception(ServiceError(
+                ErrorKind.DEADLINE_EXCEEDED, "the request's deadline passed while its batch "
+                "was retried one by one"))
+            return
         t0 = time.perf_counter()
         try:
             result = job.entry.model.detect(job.volume, job.params)
