@@ -165,6 +165,7 @@ class ModelRef:
     version: int | None
     label: str
     serving: int | None = None  # the version the server answers with (pinned or latest)
+    digest: str | None = None  # that version's checkpoint digest, as the server lists it
 
 
 def parse_model_spec(spec: str) -> tuple[str, int | None]:
@@ -601,7 +602,9 @@ def resolve_models(cfg: RunSettings) -> list[ModelRef]:
             raise EvaluationError(f"model {name!r} has no version {version}; the server has "
                                   f"{versions}")
         serving = version if version is not None else max(versions, default=None)
-        refs.append(ModelRef(name, version, model_label(name, version), serving))
+        digest = next((v.digest for v in available[name].versions if v.version == serving),
+                      None)
+        refs.append(ModelRef(name, version, model_label(name, version), serving, digest))
     labels = [r.label for r in refs]
     if len(set(labels)) != len(labels):
         raise EvaluationError(f"a model is listed twice: {labels}")
@@ -635,6 +638,13 @@ def _check_round_version(path: Path, model: ModelRef, out: Path) -> None:
             f"{out} holds rounds of {model.label} answered by version {was}, but the server "
             f"now answers with version {model.serving}; use another --out, or pin the old "
             f"version (--model {model.name}:{old[0]})")
+    digests = sorted({q["model_digest"] for q in rec.get("requests", [])
+                      if q.get("model_digest")})
+    if model.digest and digests and digests != [model.digest]:
+        raise EvaluationError(
+            f"{out} holds rounds of {model.label} version {model.serving} answered by other "
+            f"weights (digest {digests[0][:12]}, now {model.digest[:12]}: the version was "
+            "replaced); use another --out")
 
 
 def _progress(total: int, enabled: bool) -> Any:

@@ -151,6 +151,13 @@ def test_resume_refuses_rounds_answered_by_another_version(live_server, tmp_path
                        match="answered by version 0, but the server now answers with "
                              "version 1; use another --out, or pin"):
         evaluate.run_evaluation(eval_config(live_server.url, out))
+    # the same version number, other weights (a version replaced in place)
+    for q in rec["requests"]:
+        q["model_version"], q["model_digest"] = 1, "f" * 64
+    done.write_text(json.dumps(rec))
+    with pytest.raises(evaluate.EvaluationError, match="answered by other weights "
+                                                        "\\(digest ffffffffffff, now"):
+        evaluate.run_evaluation(eval_config(live_server.url, out))
 
 
 def test_tiny_diversity_run_writes_metrics_and_plots(live_server, tmp_path):
