@@ -128,14 +128,19 @@ def test_engine_workers_keep_the_thread_count_they_started_with() -> None:
         engine.stop()
 
 
-def test_engine_batches_what_is_queued_and_drops_expired_requests() -> None:
+def _started_engine(model: object) -> tuple[InferenceEngine, object, TsdfVolume]:
+    """A one-worker engine (batches of up to 4) serving `model` as m version 1."""
     from vgiga_service.repository import LoadedVersion
 
-    model = _SlowModel()
-    entry = LoadedVersion("m", 1, model, Path("."), (), 0.0)
     engine = InferenceEngine(workers=1, max_batch=4, max_queue=8)
     engine.start()
-    vol = TsdfVolume(np.zeros((40, 40, 40), np.float32))
+    return (engine, LoadedVersion("m", 1, model, Path("."), (), 0.0),
+            TsdfVolume(np.zeros((40, 40, 40), np.float32)))
+
+
+def test_engine_batches_what_is_queued_and_drops_expired_requests() -> None:
+    model = _SlowModel()
+    engine, entry, vol = _started_engine(model)
 
     async def scenario() -> list:
         first = asyncio.ensure_future(engine.run(entry, vol, DetectParams(seed=0), None))
@@ -173,13 +178,8 @@ class _OneBadRequestModel(_SlowModel):
 
 
 def test_one_failing_request_does_not_fail_the_others_in_its_batch() -> None:
-    from vgiga_service.repository import LoadedVersion
-
     model = _OneBadRequestModel()
-    entry = LoadedVersion("m", 1, model, Path("."), (), 0.0)
-    engine = InferenceEngine(workers=1, max_batch=4, max_queue=8)
-    engine.start()
-    vol = TsdfVolume(np.zeros((40, 40, 40), np.float32))
+    engine, entry, vol = _started_engine(model)
 
     async def scenario() -> list:
         first = asyncio.ensure_future(engine.run(entry, vol, DetectParams(seed=0), None))
