@@ -19,6 +19,7 @@ import dataclasses
 import hashlib
 import json
 import os
+import re
 import shutil
 import tempfile
 import time
@@ -319,7 +320,7 @@ def export_run(run_dir: Path, repo: Path, name: str, version: str, which: str = 
     model-repository layout), validating it by loading it first. An existing version is
     refused unless `replace`: a server answers for a version by number, and clients pin
     it, so what a number names changes only on purpose."""
-    if not (version.isdigit() and int(version) >= 1 and version == str(int(version))):
+    if re.fullmatch(r"[1-9][0-9]*", version) is None:
         raise CheckpointError(f"version must be a positive integer (the model repository's "
                               f"version folders are 1, 2, ...), got {version!r}")
     target = Path(repo) / name / version

@@ -63,7 +63,7 @@ def test_train_resume_equals_uninterrupted_and_exports(tiny_dataset, tmp_path, c
     assert main(["export", str(full), "--repo", str(repo), "--name", "vg", "--version",
                  "3", "--replace"]) == 0
     assert load_model_version(repo / "vg" / "3").card["exported_from"] == f"{full.name}/best"
-    for bad in ("v2", "0", "01"):
+    for bad in ("v2", "0", "01", "\u00b2", "1 "):
         assert main(["export", str(full), "--repo", str(repo), "--name", "vg", "--version",
                      bad]) == 2
         assert "positive integer" in capsys.readouterr().err
