@@ -350,6 +350,7 @@ def test_oip_rest_binary_data_is_per_output(server: Server, tsdf: np.ndarray) ->
     n = int(r.headers["inference-header-content-length"])
     head = json.loads(r.content[:n])
     quality, position = head["outputs"]
+    assert quality["shape"][0] == FAST["max_grasps"]  # grasps to send, so not vacuous
     assert "data" not in quality and len(position["data"]) == 3 * quality["shape"][0]
     assert quality["parameters"]["binary_data_size"] == len(r.content) - n == 8 * len(
         position["data"]) // 3
