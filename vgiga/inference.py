@@ -330,6 +330,26 @@ def calibrated(samples, cfg: InferenceConfig):
         samples.quality, cfg.quality_logit_scale, cfg.quality_logit_bias))
 
 
+class WorkLimitError(ValueError):
+    """`detect_batch` refused items that would decode more grasp samples than its
+    `max_samples` allows (band centres x samples per centre). Raised after the band masks
+    and before any network runs; `over` maps each refused item's index in the batch to
+    its (centres, samples), and every other item is within the limit."""
+
+    def __init__(self, over: dict[int, tuple[int, int]], limit: int) -> None:
+        self.over = over
+        self.limit = limit
+        i, (centres, samples) = next(iter(over.items()))
+        super().__init__(f"item {i}: {centres} grasp centres x {samples // max(centres, 1)} "
+                         f"samples = {samples} samples, over the limit of {limit}")
+
+
+def samples_needed(model: GraspModel, centres: int, params: DetectParams) -> int:
+    """Grasp samples one detect decodes: every band centre, n samples each (1 for a
+    deterministic model)."""
+    return centres * (params.num_samples if model.stochastic else 1)
+
+
 class Detector:
     """Inference for one loaded model. Thread-safe: local generators, and the only state
     kept between calls is a per-thread scratch buffer for the latent noise. Creating one
@@ -348,11 +368,18 @@ class Detector:
         if factored:
             model.encoder.use_inference_kernels()
 
-    def detect(self, vol: TsdfVolume, params: DetectParams) -> DetectResult:
-        return self.detect_batch([(vol, params)])[0]
+    def detect(self, vol: TsdfVolume, params: DetectParams,
+               max_samples: int | None = None) -> DetectResult:
+        return self.detect_batch([(vol, params)], max_samples)[0]
 
-    def detect_batch(self, items: Sequence[tuple[TsdfVolume, DetectParams]]
-                     ) -> list[DetectResult]:
+    def detect_batch(self, items: Sequence[tuple[TsdfVolume, DetectParams]],
+                     max_samples: int | None = None) -> list[DetectResult]:
+        """Each item's result equals its `detect`. With `max_samples`, raises
+        `WorkLimitError` before any network runs when an item would decode more grasp
+        samples than that (its band centres x num_samples): time and memory grow with
+        that count (~2 s and ~300 MiB per 10^6 samples on the 2-core development
+        machine: `benchmarks/bench_work_limit.py`), and a grid that sends its far field
+        as ~1 has up to ~43 000 centres where a camera's view of a table has ~5 000-8 000."""
         if not items:
             return []
         with torch.inference_mode():
@@ -360,9 +387,15 @@ class Detector:
             values = [np.asarray(v.values, np.float32) for v, _ in items]
             masks = [centre_mask(v, self.cfg) for v in values]
             indexes = [np.argwhere(m) for m in masks]
+            params = [p for _, p in items]
+            if max_samples is not None:
+                need = [samples_needed(self.model, len(ix), p)
+                        for ix, p in zip(indexes, params, strict=True)]
+                over = {i: (len(indexes[i]), k) for i, k in enumerate(need) if k > max_samples}
+                if over:
+                    raise WorkLimitError(over, max_samples)
             t_mask = (time.perf_counter() - t0) * 1e3 / len(items)
             t0 = time.perf_counter()
-            params = [p for _, p in items]
             normals = sum(len(ix) * p.num_samples for ix, p in zip(indexes, params, strict=True))
             overlap = (self.factored and self.model.stochastic and overlap_noise(
                 normals * self.model.cfg.latent_dim / len(items)))

@@ -61,7 +61,9 @@ class Service:
         self.repository = repository or ModelRepository(settings.models, settings.default_model)
         self.engine = InferenceEngine(workers=settings.workers, max_batch=settings.max_batch,
                                       batch_delay_ms=settings.batch_delay_ms,
-                                      max_queue=settings.max_queue, metrics=self.metrics)
+                                      max_queue=settings.max_queue,
+                                      max_samples=settings.max_samples or None,
+                                      metrics=self.metrics)
         self.draining = False
         self.started = time.time()
 

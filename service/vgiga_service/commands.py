@@ -36,6 +36,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="queued requests before 503 (VGIGA_MAX_QUEUE)")
     p.add_argument("--max-body-bytes", type=int, default=None,
                    help="request size cap, REST and gRPC (VGIGA_MAX_BODY_BYTES)")
+    p.add_argument("--max-samples", type=int, default=None,
+                   help="grasp samples one request may decode, band centres x num_samples; "
+                   "0 = no limit (VGIGA_MAX_SAMPLES)")
     p.add_argument("--drain-timeout-s", type=float, default=None,
                    help="SIGTERM waits this long for requests in flight (VGIGA_DRAIN_TIMEOUT_S)")
     p.add_argument("--torch-threads", type=int, default=None,

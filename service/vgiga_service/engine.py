@@ -7,7 +7,9 @@ encoder in one `detect_batch` call. A lone request therefore never waits for com
 optional `batch_delay_ms` lets a worker wait a little for a fuller batch where the
 model gains from it. A full queue answers 503 / UNAVAILABLE at once (with Retry-After)
 instead of letting latency grow without bound; a request whose deadline passes while
-queued is dropped before it costs any compute.
+queued is dropped before it costs any compute. A request that would decode more grasp
+samples than `max_samples` (band centres x num_samples) is refused with 422 before any
+network runs, so one request cannot hold the worker for seconds or take the pod's memory.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from dataclasses import dataclass, field
 import torch
 
 from vgiga.grasps import DetectParams, DetectResult, TsdfVolume
+from vgiga.inference import WorkLimitError
 from vgiga_service.errors import ErrorKind, ServiceError
 from vgiga_service.metrics import ServiceMetrics
 from vgiga_service.repository import LoadedVersion
@@ -56,11 +59,15 @@ class InferenceEngine:
         max_batch: int = 8,
         batch_delay_ms: float = 0.0,
         max_queue: int = 64,
+        max_samples: int | None = None,
         metrics: ServiceMetrics | None = None,
     ) -> None:
         if workers < 1 or max_batch < 1 or max_queue < 0 or batch_delay_ms < 0:
             raise ValueError("workers and max_batch must be >= 1, max_queue and "
                              "batch_delay_ms >= 0")
+        if max_samples is not None and max_samples < 1:
+            raise ValueError("max_samples must be >= 1 (or None: no limit)")
+        self.max_samples = max_samples
         self.workers = workers
         self.max_batch = max_batch
         self.batch_delay_s = batch_delay_ms / 1000.0
@@ -197,15 +204,27 @@ class InferenceEngine:
                     "queued"))
                 continue
             live.append(job)
-        if not live:
-            return
+        if live:
+            self._compute(live, now)
+
+    def _compute(self, live: list[_Job], now: float) -> None:
         model = live[0].entry.model
         t0 = time.perf_counter()
         try:
             if len(live) == 1:
-                results = [model.detect(live[0].volume, live[0].params)]
+                results = [model.detect(live[0].volume, live[0].params,
+                                        max_samples=self.max_samples)]
             else:
-                results = model.detect_batch([(j.volume, j.params) for j in live])
+                results = model.detect_batch([(j.volume, j.params) for j in live],
+                                             max_samples=self.max_samples)
+        except WorkLimitError as exc:  # nothing ran: refuse those, compute the others
+            for i, job in enumerate(live):
+                if i in exc.over:
+                    self._refuse(job, *exc.over[i], exc.limit)
+            rest = [job for i, job in enumerate(live) if i not in exc.over]
+            if rest:
+                self._compute(rest, now)
+            return
         except Exception as exc:  # a failing model must not kill the worker
             if len(live) == 1:
                 self._fail(live[0], exc)
@@ -233,7 +252,11 @@ class InferenceEngine:
             return
         t0 = time.perf_counter()
         try:
-            result = job.entry.model.detect(job.volume, job.params)
+            result = job.entry.model.detect(job.volume, job.params,
+                                            max_samples=self.max_samples)
+        except WorkLimitError as exc:
+            self._refuse(job, *exc.over[0], exc.limit)
+            return
         except Exception as exc:
             self._fail(job, exc)
             return
@@ -241,6 +264,19 @@ class InferenceEngine:
             self.metrics.batch_size.observe(1)
         job.future.set_result(EngineResult(result, (now - job.enqueued) * 1000.0,
                                            (time.perf_counter() - t0) * 1000.0, 1))
+
+    @staticmethod
+    def _refuse(job: _Job, centres: int, samples: int, limit: int) -> None:
+        """422 for a request over the work limit: which knob to turn, and why."""
+        n = samples // max(centres, 1)
+        field = "tsdf" if centres > limit else "num_samples"
+        job.future.set_exception(ServiceError(
+            ErrorKind.INVALID_ARGUMENT,
+            f"{field}: the request needs {samples} grasp samples ({centres} grasp centres in the "
+            f"grid's near-surface band x {n} per centre), over this server's limit of "
+            f"{limit} (VGIGA_MAX_SAMPLES). A camera's view of a table has ~5000-8000 "
+            f"centres; many more means free space is sent as ~1 where it should be 0 "
+            f"(docs/api.md, the far field), else lower num_samples", field=field))
 
     @staticmethod
     def _fail(job: _Job, exc: Exception) -> None:

@@ -46,8 +46,8 @@ def _bound_port(server: uvicorn.Server) -> int:
 
 async def serve(settings: Settings) -> int:
     """Run until SIGTERM / SIGINT; returns the exit status."""
-    service = Service(settings)
     try:
+        service = Service(settings)
         changes = await in_fresh_thread(service.start)
     except ValueError as exc:
         log.error("%s", exc)

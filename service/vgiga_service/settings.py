@@ -6,6 +6,8 @@ import os
 from dataclasses import dataclass, fields
 from pathlib import Path
 
+ENV_ONLY = frozenset({"grpc_max_connection_age_s"})  # settings without a `vgiga serve` flag
+
 
 @dataclass(frozen=True)
 class Settings:
@@ -28,10 +30,25 @@ class Settings:
     batch_delay_ms: float = 0.0  # VGIGA_BATCH_DELAY_MS: wait for a fuller batch
     max_queue: int = 64  # VGIGA_MAX_QUEUE: queued requests before 503 / UNAVAILABLE
     max_body_bytes: int = 2 * 1024 * 1024  # VGIGA_MAX_BODY_BYTES (also gRPC message cap)
+    # VGIGA_MAX_SAMPLES: grasp samples one request may decode (band centres x num_samples;
+    # 0 = no limit). 2^20: twice the most a simulated table scene needs at n = 64 (8 200
+    # centres x 64); ~2 s and ~300 MiB on the 2-core machine (docs/api.md).
+    max_samples: int = 1_048_576
     drain_timeout_s: float = 30.0  # VGIGA_DRAIN_TIMEOUT_S: SIGTERM waits this long at most
     grpc_max_connection_age_s: float = 300.0  # VGIGA_GRPC_MAX_CONNECTION_AGE_S
     torch_threads: int = 0  # VGIGA_TORCH_THREADS: 0 = torch's default
     log_level: str = "info"  # VGIGA_LOG_LEVEL
+
+    def __post_init__(self) -> None:
+        """Refuse values the server cannot run with, naming the flag and the variable."""
+        at_least = {"workers": 1, "max_batch": 1, "max_queue": 0, "batch_delay_ms": 0,
+                    "max_body_bytes": 1, "max_samples": 0, "drain_timeout_s": 0,
+                    "grpc_max_connection_age_s": 0, "torch_threads": 0}
+        for name, low in at_least.items():
+            if getattr(self, name) < low:
+                flag = "" if name in ENV_ONLY else f"--{name.replace('_', '-')} / "
+                raise ValueError(f"{flag}VGIGA_{name.upper()} must be >= {low}, got "
+                                 f"{getattr(self, name)}")
 
     @classmethod
     def from_env(cls, environ: dict[str, str] | None = None, **overrides: object) -> Settings:

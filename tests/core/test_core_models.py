@@ -87,7 +87,7 @@ def test_loss_falls_on_one_fixed_batch(name, tiny_dataset):
         opt.zero_grad()
         out.loss.backward()
         opt.step()
-        losses.append(float(out.loss))
+        losses.append(float(out.loss.detach()))
     assert np.mean(losses[-5:]) < 0.6 * np.mean(losses[:5]), losses
 
 

@@ -108,6 +108,9 @@ BAD_INPUT = {
     "version 0": (None, None, "float32", {"version": 0}, "version"),
     "origin far away": (None, None, "float32", {"origin": [0.0, 0.0, 1e9]}, "origin.z"),
     "bad model name": (None, None, "float32", {"model": "a/b"}, "model"),
+    # far free space sent as ~1: ~43 000 band centres x 64 samples, over VGIGA_MAX_SAMPLES
+    "too many samples": (lambda t: np.full_like(t, 0.9).tobytes(), None, "float32",
+                         {"num_samples": 64}, "num_samples"),
 }
 
 

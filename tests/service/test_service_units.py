@@ -86,12 +86,12 @@ class _SlowModel:
         self.calls: list[int] = []
         self.gate = threading.Event()
 
-    def detect(self, vol: TsdfVolume, params: DetectParams) -> str:
+    def detect(self, vol: TsdfVolume, params: DetectParams, max_samples: int | None = None) -> str:
         self.gate.wait(5)
         self.calls.append(1)
         return f"r{params.seed}"
 
-    def detect_batch(self, items: list) -> list[str]:
+    def detect_batch(self, items: list, max_samples: int | None = None) -> list[str]:
         self.calls.append(len(items))
         return [f"r{p.seed}" for _, p in items]
 
@@ -99,7 +99,7 @@ class _SlowModel:
 class _ThreadCountModel:
     """Answers with the torch thread count of the thread that ran it."""
 
-    def detect(self, vol: TsdfVolume, params: DetectParams) -> int:
+    def detect(self, vol: TsdfVolume, params: DetectParams, max_samples: int | None = None) -> int:
         import torch
 
         return torch.get_num_threads()
@@ -165,12 +165,12 @@ class _OneBadRequestModel(_SlowModel):
     """Fails any call that includes the request with seed 13, as a model that cannot
     handle one input fails the whole batch it is in."""
 
-    def detect(self, vol: TsdfVolume, params: DetectParams) -> str:
+    def detect(self, vol: TsdfVolume, params: DetectParams, max_samples: int | None = None) -> str:
         if params.seed == 13:
             raise RuntimeError("cannot handle this grid")
         return super().detect(vol, params)
 
-    def detect_batch(self, items: list) -> list[str]:
+    def detect_batch(self, items: list, max_samples: int | None = None) -> list[str]:
         self.calls.append(len(items))
         if any(p.seed == 13 for _, p in items):
             raise RuntimeError("cannot handle this grid")
@@ -215,3 +215,66 @@ def test_reload_keeps_the_old_version_when_the_new_one_fails(tmp_path: Path) -> 
     with pytest.raises(ServiceError) as e:
         repo.resolve("vgiga", 2)
     assert e.value.kind is ErrorKind.NOT_FOUND
+
+
+def test_a_request_over_the_sample_limit_is_refused_and_its_batch_mates_are_answered(
+        tmp_path: Path) -> None:
+    """A real (random) vgiga: the limit is band centres x num_samples, checked before any
+    network runs; in a batch only the request over it fails, with 422 naming the knob, and
+    the others get the grasps they get alone."""
+    from serverproc import demo_grid
+
+    from vgiga.checkpoint import load_model_version
+    from vgiga.inference import centre_mask
+    from vgiga_service.repository import LoadedVersion
+
+    model = load_model_version(write_version(tmp_path, "vgiga", 1, seed=0))
+    grid = demo_grid()
+    centres = int(centre_mask(grid, model.detector.cfg).sum())
+    assert centres > 100
+    vol = TsdfVolume(grid)
+    engine = InferenceEngine(workers=1, max_batch=4, max_queue=8, batch_delay_ms=300,
+                             max_samples=4 * centres)
+    engine.start()
+    entry = LoadedVersion("vgiga", 1, model, Path("."), (), 0.0)
+    params = [DetectParams(num_samples=n, seed=3, max_grasps=8, min_quality=0.0)
+              for n in (2, 5, 4)]
+
+    async def scenario() -> list:
+        return await asyncio.gather(*(engine.run(entry, vol, p, None) for p in params),
+                                    return_exceptions=True)
+
+    try:
+        out = asyncio.run(scenario())
+    finally:
+        engine.stop()
+    refused = out[1]
+    assert isinstance(refused, ServiceError) and refused.kind is ErrorKind.INVALID_ARGUMENT
+    assert refused.field == "num_samples"
+    assert refused.message.startswith(f"num_samples: the request needs {5 * centres} grasp "
+                                      f"samples ({centres} grasp centres")
+    assert f"limit of {4 * centres}" in refused.message
+    for i in (0, 2):  # at the limit is allowed; both ran together, as alone
+        assert out[i].batch_size == 2
+        alone = model.detect(vol, params[i])
+        assert [g.position for g in out[i].result.grasps] == [g.position for g in alone.grasps]
+        assert len(alone.grasps) > 0
+    # A limit below one sample per centre blames the grid itself.
+    engine = InferenceEngine(workers=1, max_batch=1, max_queue=2, max_samples=centres - 1)
+    engine.start()
+    try:
+        with pytest.raises(ServiceError) as e:
+            asyncio.run(engine.run(entry, vol, DetectParams(num_samples=1), None))
+    finally:
+        engine.stop()
+    assert e.value.field == "tsdf" and e.value.message.startswith("tsdf: the request needs")
+
+
+def test_settings_refuse_values_the_server_cannot_run_with() -> None:
+    with pytest.raises(ValueError, match="--workers / VGIGA_WORKERS must be >= 1, got 0"):
+        Settings.from_env({"VGIGA_WORKERS": "0"})
+    with pytest.raises(ValueError, match="--max-samples / VGIGA_MAX_SAMPLES must be >= 0"):
+        Settings.from_env({}, max_samples=-1)
+    with pytest.raises(ValueError, match=r"^VGIGA_GRPC_MAX_CONNECTION_AGE_S must be >= 0"):
+        Settings.from_env({"VGIGA_GRPC_MAX_CONNECTION_AGE_S": "-1"})
+    assert Settings.from_env({"VGIGA_MAX_SAMPLES": "0"}).max_samples == 0  # 0 = no limit
