@@ -2,7 +2,7 @@
 `VGIGA_MAX_SAMPLES` default (docs/api.md, "One request's work is bounded").
 
     python benchmarks/bench_work_limit.py [--model models/vgiga-cvae/4] [--samples 10 24 64]
-        [--repeats 2] [--threads 2] [--scenes 'DIR/*/tsdf.npy']
+        [--repeats 2] [--threads 2] [--scenes 'DIR/*/tsdf.npy'] [--batch 3]
 
 For each n, in ascending order: detect on a grid whose far free space is sent as 0.9
 (every voxel inside the border is a band centre, the worst case), printing the centres,
@@ -10,7 +10,10 @@ the samples (centres x n), the best wall time of `--repeats`, the rise of the pr
 peak resident memory over its level after a warm-up at n = 1 on the same grid (peak
 RSS only grows, so each row's rise includes the rows before it: read the last row, or
 compare rows), and both per 10^6 samples. With `--scenes`, also the band-centre counts
-of those grids (e.g. the `tsdf.npy` files that `vgiga scene --out DIR` writes).
+of those grids (e.g. the `tsdf.npy` files that `vgiga scene --out DIR` writes). With
+`--batch B`, last, one `detect_batch` of B worst-case requests at the largest n whose
+samples fit 2^20 (the server's default `VGIGA_MAX_SAMPLES`; B = its `VGIGA_MAX_BATCH`):
+the most one worker computes at once under the defaults.
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--scenes", default=None, help="glob of (40, 40, 40) .npy grids")
+    ap.add_argument("--batch", type=int, default=0, help="also one batch of this many")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     m = load_model_version(args.model)
@@ -73,6 +77,18 @@ def main() -> int:
         rise = _peak_mib() - base
         print(f"{n:>3} {samples:>9} {best * 1e3:>8.0f} {rise:>12.0f} "
               f"{best / samples * 1e6:>8.2f} {rise / samples * 1e6:>9.0f}")
+    if args.batch > 0:
+        limit = 2**20
+        n = max(k for k in range(1, 65)
+                if samples_needed(m.model, centres, DetectParams(num_samples=k)) <= limit)
+        items = [(vol, DetectParams(num_samples=n, seed=s)) for s in range(args.batch)]
+        before = _peak_mib()
+        t = time.perf_counter()
+        m.detect_batch(items, max_samples=limit)
+        print(f"one batch of {args.batch} at n = {n} "
+              f"({samples_needed(m.model, centres, items[0][1])} samples each): "
+              f"{time.perf_counter() - t:.1f} s; peak RSS {_peak_mib():.0f} MiB (was "
+              f"{before:.0f}, {base:.0f} after the warm-up)")
     return 0
 
 

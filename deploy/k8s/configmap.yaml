@@ -16,6 +16,10 @@ data:
   VGIGA_GRPC_MAX_CONNECTION_AGE_S: "60"
   # Below terminationGracePeriodSeconds minus the preStop sleep, so draining finishes.
   VGIGA_DRAIN_TIMEOUT_S: "30"
+  # Grasp samples one request may decode (band centres x num_samples), ~300 MiB per 10^6:
+  # with up to VGIGA_MAX_BATCH (3) requests computed at once, ~1 GiB above the model's
+  # ~400 MiB at most, inside the pod's 4Gi limit (docs/api.md).
+  VGIGA_MAX_SAMPLES: "1048576"
   # One torch thread pool per pod sized to its CPU request (deployment.yaml).
   VGIGA_TORCH_THREADS: "2"
   VGIGA_LOG_LEVEL: info
