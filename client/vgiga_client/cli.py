@@ -6,6 +6,7 @@ import argparse
 import dataclasses
 import json
 import sys
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -17,13 +18,21 @@ from vgiga_client.types import DetectResponse, ModelList
 
 def load_tsdf(path: Path) -> np.ndarray:
     """A .npy grid, or the 'tsdf' array of a dataset scene .npz (float16 there)."""
+    if path.is_dir():
+        raise ValueError(f"{path}: a directory, not a .npy or .npz grid")
     if not path.is_file():
         raise ValueError(f"{path}: no such file")
-    data = np.load(path, allow_pickle=False)
-    if isinstance(data, np.lib.npyio.NpzFile):
-        if "tsdf" not in data.files:
-            raise ValueError(f"{path}: an .npz needs a 'tsdf' array (found {data.files})")
-        data = data["tsdf"]
+    try:
+        data = np.load(path, allow_pickle=False)
+        if isinstance(data, np.lib.npyio.NpzFile):
+            if "tsdf" not in data.files:
+                raise ValueError(f"{path}: an .npz needs a 'tsdf' array (found {data.files})")
+            data = data["tsdf"]
+    except (EOFError, zipfile.BadZipFile, ValueError, OSError) as exc:
+        if str(exc).startswith(str(path)):
+            raise
+        raise ValueError(f"{path}: not a readable .npy or .npz grid "
+                         f"({type(exc).__name__}: {str(exc).split('. ')[0]})") from None
     if data.dtype.kind != "f":
         raise ValueError(f"{path}: the grid must be floating point, got {data.dtype}")
     return data.astype(np.float32)

@@ -9,8 +9,10 @@ library) or gRPC (grpcio).
 
 The TSDF is in the wire encoding of `vgiga_proto.grid` (values (t + 1) / 2 in [0, 1],
 0 = unobserved, [i, j, k] = [x, y, z]). Results and exceptions are the same types for
-both transports. Field ranges are checked by the server (one source of truth); a bad
-value raises `InvalidRequest` naming the field.
+both transports. The client checks each field's type (numpy scalars and arrays are
+taken as their values) and sends the same value on every transport; ranges are checked
+by the server (one source of truth). A bad value raises `InvalidRequest` naming the
+field either way.
 """
 
 from __future__ import annotations
@@ -46,6 +48,58 @@ from vgiga_proto import oip_pb2, oip_pb2_grpc, vgiga_pb2, vgiga_pb2_grpc
 T = TypeVar("T")
 _DETECT_FIELDS = ("origin", "voxel_size", "model", "version", "num_samples", "max_grasps",
                   "min_quality", "temperature", "seed", "include_mesh")
+_INT_FIELDS = frozenset({"version", "num_samples", "max_grasps", "seed"})
+_FLOAT_FIELDS = frozenset({"voxel_size", "min_quality", "temperature"})
+INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1  # the wire type of the integer fields (gRPC)
+
+
+def _bad(name: str, what: str, value: Any) -> errors.InvalidRequest:
+    return errors.InvalidRequest(f"{name}: must be {what}, got {value!r}",
+                                 code="invalid_argument", field=name)
+
+
+def _field_value(name: str, value: Any) -> Any:
+    """One detect field as the plain Python value of its wire type (the server's words
+    for a wrong type)."""
+    if name in _INT_FIELDS:
+        if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
+            raise _bad(name, "an integer", value)
+        value = int(value)
+        if value > INT64_MAX:
+            raise _bad(name, f"<= {INT64_MAX}", value)
+        if value < INT64_MIN:
+            raise _bad(name, f">= {INT64_MIN}", value)
+        return value
+    if name in _FLOAT_FIELDS:
+        if isinstance(value, bool | np.bool_) or not isinstance(value, int | float | np.number):
+            raise _bad(name, "a number", value)
+        return float(value)
+    if name == "include_mesh":
+        if not isinstance(value, bool | np.bool_):
+            raise _bad(name, "true or false", value)
+        return bool(value)
+    if name == "model":
+        if not isinstance(value, str):
+            raise _bad(name, "a model name (a string)", value)
+        return value
+    # origin: 3 numbers, any sequence or array of them
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError):
+        raise _bad(name, "3 numbers (x, y, z)", value) from None
+    if arr.shape != (3,) or arr.dtype.kind not in "iuf":
+        raise _bad(name, "3 numbers (x, y, z)", value)
+    return tuple(float(c) for c in arr)
+
+
+def _wire_text(value: Any) -> str:
+    """A field's value as query-string text that the server parses back to the same
+    value (repr of a float round-trips exactly)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, tuple):
+        return ",".join(repr(c) for c in value)
+    return repr(value) if isinstance(value, float) else str(value)
 
 
 def _as_grid(tsdf: Any) -> np.ndarray:
@@ -129,7 +183,25 @@ class _Rest:
                               timeout=None if timeout is None else timeout + 1.0)
         if r.status >= 400:
             raise self._error(r)
+        if r.status >= 300:  # the client follows no redirect: not a vgiga answer
+            where = r.headers.get("location")
+            raise errors.ServerError(f"HTTP {r.status} from {path}"
+                                     + (f" (redirect to {where})" if where else ""),
+                                     code="internal", request_id=r.headers.get("x-request-id"))
         return r
+
+    @staticmethod
+    def _read(r: Reply, parse: Callable[[Any], T]) -> T:
+        """`parse` of the answer's JSON; an answer that is not the expected JSON (a proxy's
+        page, another service) raises ServerError saying so."""
+        try:
+            return parse(r.json())
+        except (ValueError, KeyError, TypeError, AttributeError, IndexError) as exc:
+            raise errors.ServerError(
+                f"cannot read the server's answer (HTTP {r.status}, "
+                f"{r.headers.get('content-type', 'no content type')}): {type(exc).__name__}: "
+                f"{exc}; is this a vgiga server?", code="internal",
+                request_id=r.headers.get("x-request-id")) from None
 
     @staticmethod
     def _error(r: Reply) -> errors.VgigaError:
@@ -154,8 +226,10 @@ class _Rest:
     def detect(self, grid: np.ndarray, fields: dict, timeout: float | None,
                request_id: str | None) -> DetectResponse:
         headers = {}
-        if timeout is not None:
-            headers["X-Timeout-Ms"] = f"{timeout * 1000.0:.3f}"
+        if timeout is None:
+            timeout = self.http.timeout  # the client's default deadline, as on gRPC
+        # the server takes milliseconds > 0; a deadline under 1 us is sent as 1 us
+        headers["X-Timeout-Ms"] = f"{max(timeout * 1000.0, 0.001):.3f}"
         if request_id:
             headers["X-Request-Id"] = request_id
         if self.encoding == "json":
@@ -167,28 +241,30 @@ class _Rest:
         else:
             buf = io.BytesIO()
             np.save(buf, grid, allow_pickle=False)
-            params = {k: (",".join(repr(float(x)) for x in v) if k == "origin"
-                          else str(v).lower() if isinstance(v, bool) else str(v))
-                      for k, v in fields.items()}
+            params = {k: _wire_text(v) for k, v in fields.items()}
             headers["Content-Type"] = "application/x-npy"
             r = self._call("POST", "/detect", timeout, body=buf.getvalue(), params=params,
                            headers=headers)
-        return _response_from_json(r.json())
+        return self._read(r, _response_from_json)
 
     def models(self) -> ModelList:
-        d = self._call("GET", "/models").json()
-        return ModelList([_model_from_json(m) for m in d["models"]], d.get("default_model"))
+        return self._read(self._call("GET", "/models"), lambda d: ModelList(
+            [_model_from_json(m) for m in d["models"]], d.get("default_model")))
 
     def model(self, name: str) -> ModelInfo:
-        return _model_from_json(self._call("GET", f"/models/{_quote(name)}").json())
+        return self._read(self._call("GET", f"/models/{_quote(name)}"), _model_from_json)
 
     def reload(self, name: str, token: str | None) -> ReloadResult:
         headers = {"Authorization": f"Bearer {token}"} if token else {}
-        d = self._call("POST", f"/models/{_quote(name)}/reload", headers=headers).json()
-        info = d.get("model")
-        return ReloadResult(_model_from_json(info) if info and info.get("versions") else None,
-                            [VersionChange(c["version"], c["status"], c.get("reason", ""))
-                             for c in d["changes"]])
+        r = self._call("POST", f"/models/{_quote(name)}/reload", headers=headers)
+
+        def parse(d: dict) -> ReloadResult:
+            info = d.get("model")
+            return ReloadResult(_model_from_json(info) if info and info.get("versions")
+                                else None,
+                                [VersionChange(c["version"], c["status"], c.get("reason", ""))
+                                 for c in d["changes"]])
+        return self._read(r, parse)
 
     def ready(self) -> bool:
         try:
@@ -236,9 +312,9 @@ class _Grpc:
                request_id: str | None) -> DetectResponse:
         req = vgiga_pb2.DetectRequest(tsdf=vgiga_pb2.Tsdf(shape=list(grid.shape),
                                                           dtype="float32", data=grid.tobytes()))
-        for k, v in fields.items():
+        for k, v in fields.items():  # checked by `_field_value`: the wire's types
             if k == "origin":
-                x, y, z = (float(c) for c in v)
+                x, y, z = v
                 req.origin.CopyFrom(vgiga_pb2.Vec3(x=x, y=y, z=z))
             else:
                 setattr(req, k, v)
@@ -281,11 +357,21 @@ class Client:
                  timeout: float = 30.0, retries: int = 0, token: str | None = None) -> None:
         if transport is None:
             transport = "grpc" if url.startswith("grpc://") else "rest"
+        if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
+            raise ValueError(f"retries must be an integer >= 0, got {retries!r}")
+        scheme = url.split("://", 1)[0].lower() if "://" in url else None
+        if scheme not in (None, "http", "https", "grpc"):
+            raise ValueError(f"{url!r}: unknown scheme {scheme!r}; use http://host:port "
+                             "(REST) or grpc://host:port (gRPC)")
         self.transport = transport
         self.retries = retries
         self.token = token
+        self._closed = False
         if transport == "rest":
-            if not url.startswith(("http://", "https://")):
+            if scheme == "grpc":
+                raise ValueError(f"{url!r} is a gRPC URL but transport='rest': pass "
+                                 "http://host:port, or transport='grpc'")
+            if scheme is None:
                 url = f"http://{url}"
             self._t: _Rest | _Grpc = _Rest(url, encoding, timeout)
         elif transport == "grpc":
@@ -303,9 +389,11 @@ class Client:
         self.close()
 
     def close(self) -> None:
+        self._closed = True
         self._t.close()
 
     def _retrying(self, call: Callable[[], T]) -> T:
+        self._check_open()
         for attempt in range(self.retries + 1):
             try:
                 return call()
@@ -328,7 +416,15 @@ class Client:
         given = dict(origin=origin, voxel_size=voxel_size, model=model, version=version,
                      num_samples=num_samples, max_grasps=max_grasps, min_quality=min_quality,
                      temperature=temperature, seed=seed, include_mesh=include_mesh)
-        fields = {k: given[k] for k in _DETECT_FIELDS if given[k] is not None}
+        fields = {k: _field_value(k, given[k]) for k in _DETECT_FIELDS if given[k] is not None}
+        if timeout is not None:
+            if isinstance(timeout, bool) or not isinstance(timeout, int | float | np.number):
+                raise TypeError(f"timeout must be a number of seconds, got {timeout!r}")
+            if not timeout > 0:  # also NaN: a deadline that has already passed
+                raise errors.DeadlineExceeded(f"timeout={timeout!r} s: the deadline passed "
+                                              "before the request was sent",
+                                              code="deadline_exceeded")
+            timeout = float(timeout)
         return self._retrying(lambda: self._t.detect(grid, fields, timeout, request_id))
 
     def models(self) -> ModelList:
@@ -339,13 +435,20 @@ class Client:
 
     def reload(self, name: str) -> ReloadResult:
         """Control: load, warm and verify new versions of `name` (needs the token)."""
+        self._check_open()
         return self._t.reload(name, self.token)
 
     def ready(self) -> bool:
+        self._check_open()
         return self._t.ready()
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise ValueError("this Client is closed")
 
     def wait_ready(self, timeout: float = 60.0) -> None:
         """Block until the server is ready; raises Unavailable after `timeout` s."""
+        self._check_open()
         end = time.monotonic() + timeout
         delay = 0.05
         while not self._t.ready():

@@ -227,9 +227,16 @@ class ModelRepository:
         snapshot = self._snapshot
         if name is None:
             name = self.default_model
+            if name is None and not snapshot:
+                raise ServiceError(ErrorKind.UNAVAILABLE, "no model is loaded (the server is "
+                                   "not ready: GET /readyz)", retry_after=5.0)
             if name is None:
                 raise ServiceError(ErrorKind.INVALID_ARGUMENT, "model: required, the server has "
                                    "no default model", field="model")
+            if not snapshot.get(name):
+                raise ServiceError(ErrorKind.UNAVAILABLE, f"the default model {name!r} is not "
+                                   "loaded (the server is not ready: GET /readyz)",
+                                   retry_after=5.0)
         versions = snapshot.get(name)
         if not versions:
             known = ", ".join(sorted(snapshot)) or "none"

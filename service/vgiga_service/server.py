@@ -15,6 +15,7 @@ import contextlib
 import json
 import logging
 import signal
+import socket
 import sys
 from collections.abc import Iterator
 
@@ -44,12 +45,38 @@ def _bound_port(server: uvicorn.Server) -> int:
     raise RuntimeError("the HTTP server has no listening socket")
 
 
+def bind_http(host: str, port: int) -> socket.socket:
+    """The HTTP listening socket, bound here (not by uvicorn) so that a busy port or a
+    bad host is one clear OSError instead of uvicorn's exit from inside its task."""
+    family, kind, proto, _, addr = socket.getaddrinfo(
+        host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)[0]
+    sock = socket.socket(family, kind, proto)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind(addr)
+    except OSError:
+        sock.close()
+        raise
+    return sock
+
+
 async def serve(settings: Settings) -> int:
     """Run until SIGTERM / SIGINT; returns the exit status."""
+    if not settings.models.is_dir():
+        log.error("--models / VGIGA_MODELS: %s is not a directory (the model repository: "
+                  "<dir>/<model-name>/<version>/, docs/api.md)", settings.models)
+        return 2
+    try:
+        http_sock = bind_http(settings.host, settings.http_port)
+    except OSError as exc:
+        log.error("the HTTP server cannot listen on %s:%d: %s", settings.host,
+                  settings.http_port, exc)
+        return 1
     try:
         service = Service(settings)
         changes = await in_fresh_thread(service.start)
     except ValueError as exc:
+        http_sock.close()
         log.error("%s", exc)
         return 2
     for c in changes:
@@ -62,7 +89,7 @@ async def serve(settings: Settings) -> int:
         create_app(service), host=settings.host, port=settings.http_port,
         log_level=settings.log_level, access_log=False, lifespan="off",
         timeout_graceful_shutdown=int(max(1, settings.drain_timeout_s))))
-    http_task = asyncio.create_task(http.serve())
+    http_task = asyncio.create_task(http.serve(sockets=[http_sock]))
     while not http.started:
         if http_task.done():
             await http_task
@@ -71,7 +98,7 @@ async def serve(settings: Settings) -> int:
             return 1
         await asyncio.sleep(0.01)
     grpc_server = None
-    grpc_port = 0
+    grpc_port: int | None = None  # null on the listening line: no gRPC server
     if settings.grpc_port >= 0:
         try:
             grpc_server, grpc_port, health = await build_grpc_server(service, settings.host,

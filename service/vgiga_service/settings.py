@@ -14,7 +14,7 @@ class Settings:
     models: Path = Path("models")  # VGIGA_MODELS: the model repository
     host: str = "0.0.0.0"  # VGIGA_HOST
     http_port: int = 8000  # VGIGA_HTTP_PORT
-    grpc_port: int = 50051  # VGIGA_GRPC_PORT (0 = no gRPC server)
+    grpc_port: int = 50051  # VGIGA_GRPC_PORT (0 = any free port, -1 = no gRPC server)
     default_model: str | None = None  # VGIGA_DEFAULT_MODEL
     control_token: str | None = None  # VGIGA_CONTROL_TOKEN: enables the control endpoints
     # VGIGA_WORKERS: inference threads. One: every thread that runs torch keeps its own
@@ -44,6 +44,10 @@ class Settings:
         at_least = {"workers": 1, "max_batch": 1, "max_queue": 0, "batch_delay_ms": 0,
                     "max_body_bytes": 1, "max_samples": 0, "drain_timeout_s": 0,
                     "grpc_max_connection_age_s": 0, "torch_threads": 0}
+        for name, low, high in (("http_port", 0, 65535), ("grpc_port", -1, 65535)):
+            if not low <= getattr(self, name) <= high:
+                raise ValueError(f"--{name.replace('_', '-')} / VGIGA_{name.upper()} must be "
+                                 f"{low}..{high}, got {getattr(self, name)}")
         for name, low in at_least.items():
             if getattr(self, name) < low:
                 flag = "" if name in ENV_ONLY else f"--{name.replace('_', '-')} / "

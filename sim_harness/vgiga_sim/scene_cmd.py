@@ -55,11 +55,16 @@ def scene_command(args: argparse.Namespace) -> int:
         views = parse_views(args.views)
         apply_noise(np.zeros((1, 1), np.float32), args.noise, np.random.default_rng(0))
         spec_in = SceneSpec.load(args.from_spec) if args.from_spec else None
+        if args.seed < 0:
+            raise ValueError(f"--seed must be >= 0, got {args.seed}")
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        print(f"error: --out {args.out}: exists and is not a directory", file=sys.stderr)
+        return 2
     except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     timings = {}
     with World(args.seed) as world:
         t0 = time.perf_counter()

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from serverproc import FAST, Server
 
-from vgiga_client import Client, ConnectionFailed, DeadlineExceeded
+from vgiga_client import Client, ConnectionFailed, DeadlineExceeded, ServerError
 from vgiga_client.http import HttpSession
 
 
@@ -50,7 +50,8 @@ def test_a_connection_the_server_closed_when_idle_is_replaced(server: Server,
 
 class _Misbehaving(http.server.BaseHTTPRequestHandler):
     """/close: answers, then drops the connection without saying so (as an idle timeout
-    does); /slow: answers after 1 s; /drop: closes without answering."""
+    does); /slow: answers after 1 s; /drop: closes without answering; /html: a web page;
+    /redirect: 307; anything else: {"ok": true}."""
 
     protocol_version = "HTTP/1.1"
     seen: ClassVar[list[str]] = []
@@ -58,6 +59,10 @@ class _Misbehaving(http.server.BaseHTTPRequestHandler):
 
     def log_message(self, *args: object) -> None:
         pass
+
+    def do_POST(self) -> None:
+        self.rfile.read(int(self.headers.get("Content-Length", 0)))
+        self.do_GET()
 
     def do_GET(self) -> None:
         type(self).seen.append(self.path)
@@ -67,9 +72,15 @@ class _Misbehaving(http.server.BaseHTTPRequestHandler):
             return
         if self.path.startswith("/p/slow"):
             time.sleep(1.0)
-        body = b'{"ok": true}'
-        self.send_response(200)
-        self.send_header("Content-Type", "application/json")
+        body, kind, status = b'{"ok": true}', "application/json", 200
+        if self.path.startswith("/p/html"):  # a proxy's or another service's page
+            body, kind = b"<html><body>Welcome</body></html>", "text/html"
+        if self.path.startswith("/p/redirect"):
+            body, status = b"", 307
+        self.send_response(status)
+        if status == 307:
+            self.send_header("Location", "/elsewhere")
+        self.send_header("Content-Type", kind)
         self.send_header("Content-Length", str(len(body)))
         self.end_headers()
         self.wfile.write(body)
@@ -128,3 +139,14 @@ def test_nothing_listening_is_connection_failed() -> None:
             c.models()
     with pytest.raises(ValueError, match="not an http"):
         HttpSession("ftp://example.org", timeout=1.0)
+
+
+def test_an_answer_that_is_not_vgiga_json_is_a_server_error(odd_server: str,
+                                                             tsdf: np.ndarray) -> None:
+    for base, says in (("", "KeyError"), ("/html", "JSONDecodeError"),
+                       ("/redirect", "HTTP 307")):
+        with Client(odd_server + base) as c:
+            with pytest.raises(ServerError, match=says):
+                c.models()
+            with pytest.raises(ServerError, match=says):
+                c.detect(tsdf, **FAST)

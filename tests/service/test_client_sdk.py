@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from serverproc import FAST, Server
 
-from vgiga_client import Client, Grasp, InvalidRequest, Quaternion, Vec3
+from vgiga_client import Client, DeadlineExceeded, Grasp, InvalidRequest, Quaternion, Vec3
 
 ROOT = Path(__file__).resolve().parents[2]
 EXAMPLES = ROOT / "client" / "examples"
@@ -139,3 +139,82 @@ def test_typed_results(server: Server, tsdf: np.ndarray) -> None:
         Client(server.url).detect(np.zeros((40, 40, 40), dtype=np.int32))
     with pytest.raises(ValueError, match="gRPC"):
         Client(server.url, transport="grpc")
+
+
+def _three_clients(server: Server) -> list[Client]:
+    return [Client(server.url), Client(server.url, encoding="json"), Client(server.grpc)]
+
+
+def test_numpy_values_give_the_same_answer_on_every_transport(server: Server,
+                                                              tsdf: np.ndarray) -> None:
+    fields = dict(seed=np.int64(7), max_grasps=np.int64(4), num_samples=np.int32(2),
+                  min_quality=np.float32(0.0), include_mesh=np.bool_(False),
+                  origin=np.array([0.1, -0.2, 0.05]), voxel_size=np.float32(0.0075))
+    answers = []
+    for c in _three_clients(server):
+        with c:
+            answers.append(c.detect(tsdf, **fields).grasps)
+    assert len(answers[0]) == 4
+    assert answers[1] == answers[0] and answers[2] == answers[0]  # exactly, float32 voxel too
+    assert answers[0][0].position.x > 0.1  # the origin was applied
+
+
+@pytest.mark.parametrize(("fields", "blamed"), [
+    ({"max_grasps": 5.0}, "max_grasps"), ({"max_grasps": "5"}, "max_grasps"),
+    ({"max_grasps": True}, "max_grasps"), ({"version": "1"}, "version"),
+    ({"include_mesh": "yes"}, "include_mesh"), ({"include_mesh": 1}, "include_mesh"),
+    ({"model": 5}, "model"), ({"voxel_size": "0.01"}, "voxel_size"),
+    ({"origin": (0, 0)}, "origin"), ({"origin": "0,0,0"}, "origin"), ({"origin": 5}, "origin"),
+    ({"seed": 2**63}, "seed"),
+])
+def test_a_wrong_type_is_invalid_request_naming_the_field_on_every_transport(
+        fields: dict, blamed: str, server: Server, tsdf: np.ndarray) -> None:
+    messages = set()
+    for c in _three_clients(server):
+        with c, pytest.raises(InvalidRequest) as e:
+            c.detect(tsdf, **fields)
+        assert e.value.field == blamed
+        messages.add(str(e.value))
+    assert len(messages) == 1 and messages.pop().startswith(f"{blamed}: must be")
+
+
+def test_deadlines_and_client_settings_are_the_same_on_every_transport(
+        server: Server, tsdf: np.ndarray) -> None:
+    for c in _three_clients(server):
+        with c:
+            for timeout in (0, -1.0, float("nan")):
+                with pytest.raises(DeadlineExceeded, match="deadline passed before"):
+                    c.detect(tsdf, **FAST, timeout=timeout)
+            with pytest.raises(DeadlineExceeded):  # 1 ns: sent, and over at once
+                c.detect(tsdf, **FAST, timeout=1e-9)
+            assert c.detect(tsdf, **FAST).grasps  # the client's own default deadline
+        with pytest.raises(ValueError, match="this Client is closed"):
+            c.detect(tsdf, **FAST)
+    with pytest.raises(ValueError, match="retries must be an integer >= 0"):
+        Client(server.url, retries=-1)
+    with pytest.raises(ValueError, match="gRPC URL but transport='rest'"):
+        Client(server.grpc, transport="rest")
+    with pytest.raises(ValueError, match="unknown scheme 'ftp'"):
+        Client("ftp://localhost:1")
+
+
+def test_vgiga_detect_names_a_file_it_cannot_read(server: Server, tmp_path: Path) -> None:
+    (tmp_path / "empty.npy").write_bytes(b"")
+    (tmp_path / "bad.npz").write_bytes(b"PK\x03\x04x")
+    (tmp_path / "text.npy").write_text("not a grid\n")
+    for name, says in (("empty.npy", "not a readable"), ("bad.npz", "not a readable"),
+                       ("text.npy", "not a readable"), (".", "a directory")):
+        r = _cli("detect", str(tmp_path / name), "--server", server.url)
+        assert r.returncode == 1, r.stderr
+        assert str(tmp_path / name) in r.stderr and says in r.stderr, r.stderr
+        assert "Traceback" not in r.stderr
+
+
+def test_a_reader_that_leaves_early_is_no_traceback(server: Server) -> None:
+    p = subprocess.Popen([sys.executable, "-m", "vgiga.cli", "models", "--server", server.url],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert p.stdout is not None and p.stderr is not None
+    p.stdout.close()  # as `| head -0` does
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=60) == 1
+    assert "Traceback" not in err and "BrokenPipe" not in err

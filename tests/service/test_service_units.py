@@ -278,3 +278,58 @@ def test_settings_refuse_values_the_server_cannot_run_with() -> None:
     with pytest.raises(ValueError, match=r"^VGIGA_GRPC_MAX_CONNECTION_AGE_S must be >= 0"):
         Settings.from_env({"VGIGA_GRPC_MAX_CONNECTION_AGE_S": "-1"})
     assert Settings.from_env({"VGIGA_MAX_SAMPLES": "0"}).max_samples == 0  # 0 = no limit
+    with pytest.raises(ValueError, match=r"--http-port / VGIGA_HTTP_PORT must be 0\.\.65535"):
+        Settings.from_env({}, http_port=99999)
+    with pytest.raises(ValueError, match=r"--grpc-port / VGIGA_GRPC_PORT must be -1\.\.65535"):
+        Settings.from_env({"VGIGA_GRPC_PORT": "-2"})
+
+
+def test_a_request_for_the_default_model_while_none_is_loaded_is_503(tmp_path: Path) -> None:
+    """Not ready is Unavailable (retry), not the client's mistake: an empty repository,
+    or a default model whose versions did not load."""
+    empty = ModelRepository(tmp_path, loader=lambda p: None)
+    with pytest.raises(ServiceError) as e:
+        empty.resolve(None, None)
+    assert e.value.kind is ErrorKind.UNAVAILABLE and e.value.retry_after
+    assert "no model is loaded" in e.value.message
+    (tmp_path / "a" / "1").mkdir(parents=True)
+    (tmp_path / "default").write_text("a\n")
+    def bad_checkpoint(path: Path) -> None:
+        raise ValueError(f"{path}: bad checkpoint")
+
+    failing = ModelRepository(tmp_path, loader=bad_checkpoint)
+    failing.load_all()
+    with pytest.raises(ServiceError) as e:
+        failing.resolve(None, None)
+    assert e.value.kind is ErrorKind.UNAVAILABLE
+    assert "the default model 'a' is not loaded" in e.value.message
+    with pytest.raises(ServiceError) as e:
+        failing.resolve("a", None)  # named: the model is not there
+    assert e.value.kind is ErrorKind.NOT_FOUND
+
+
+@pytest.mark.parametrize(("args", "code", "message"), [
+    (["--models", "{tmp}/nowhere"], 2, "is not a directory"),
+    (["--http-port", "99999"], 2, "--http-port / VGIGA_HTTP_PORT must be 0..65535"),
+    (["--http-port", "{busy}"], 1, "the HTTP server cannot listen on"),
+    (["--host", "256.1.1.1"], 1, "the HTTP server cannot listen on 256.1.1.1"),
+])
+def test_serve_refuses_a_setting_it_cannot_start_with_in_one_line(
+        args: list[str], code: int, message: str, tmp_path: Path) -> None:
+    import socket
+    import subprocess
+    import sys
+
+    busy = socket.socket()
+    busy.bind(("0.0.0.0", 0))
+    busy.listen()
+    try:
+        argv = [a.format(tmp=tmp_path, busy=busy.getsockname()[1]) for a in args]
+        r = subprocess.run([sys.executable, "-m", "vgiga.cli", "serve", "--grpc-port", "-1",
+                            "--models", str(tmp_path), *argv],
+                           capture_output=True, text=True, timeout=120)
+    finally:
+        busy.close()
+    assert r.returncode == code, r.stderr
+    assert message in r.stderr
+    assert "Traceback" not in r.stderr

@@ -38,3 +38,10 @@ def test_sim_scene_command_reports_bad_input(tmp_path, capsys) -> None:
     assert "unknown depth noise 'salt'" in capsys.readouterr().err
     assert main(["scene", "--views", "circle:x", "--out", str(tmp_path)]) == 2
     assert "--views" in capsys.readouterr().err
+    assert main(["scene", "--seed", "-1", "--out", str(tmp_path)]) == 2
+    assert "--seed must be >= 0, got -1" in capsys.readouterr().err
+    (tmp_path / "a_file").write_text("x")
+    assert main(["scene", "--out", str(tmp_path / "a_file")]) == 2
+    assert "exists and is not a directory" in capsys.readouterr().err
+    assert main(["scene", "--out", str(tmp_path / "a_file" / "below")]) == 2
+    assert "error:" in capsys.readouterr().err
