@@ -150,10 +150,21 @@ def calibrate(src: Path, dataset: Path, out: Path, selection: str | None = None,
     """Fit the calibration of model version `src` on `dataset` (its training data: the
     split is the run's, from the model card) and write the calibrated version to `out`.
     Returns the card's `quality_calibration` entry."""
-    from vgiga.checkpoint import CheckpointConfig, export_model, load_model_version
+    from vgiga.checkpoint import (
+        CheckpointConfig,
+        CheckpointError,
+        export_model,
+        load_model_version,
+        version_target,
+    )
     from vgiga.dataset import read_dataset, split_rows
 
     src, out = Path(src), Path(out)
+    try:  # the new version's place is checked before the fit, not after
+        version_target(out.parent.parent, out.parent.name, out.name)
+    except CheckpointError as exc:
+        raise CheckpointError(f"--out {out}: must be a model version directory "
+                              f"REPO/NAME/VERSION: {exc.reason}") from None
     if out.exists():
         raise FileExistsError(f"{out} exists; a model version is written once")
     loaded = load_model_version(src)

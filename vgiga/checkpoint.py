@@ -316,16 +316,40 @@ def load_model_version(path: Path) -> ModelVersion:
     )
 
 
+# What the server serves (vgiga_service.contract's model-name rule; its repository scan
+# also skips dot folders) and the repository's version folders.
+MODEL_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+VERSION_NAME = re.compile(r"[1-9][0-9]*")
+
+
+def version_target(repo: Path, name: str, version: str) -> Path:
+    """`repo/name/version` after checking that the server would serve it there: a model
+    name of 1-64 letters, digits, '.', '_' or '-' (not starting with '.' or '-'), a
+    positive integer version, and a repository that is (or can become) a directory.
+    Raises CheckpointError before anything is computed or written."""
+    if MODEL_NAME.fullmatch(name) is None:
+        raise CheckpointError(f"model name must be 1-64 letters, digits, '.', '_' or '-', "
+                              f"starting with a letter or digit (what the server serves), "
+                              f"got {name!r}")
+    if VERSION_NAME.fullmatch(version) is None:
+        raise CheckpointError(f"version must be a positive integer (the model repository's "
+                              f"version folders are 1, 2, ...), got {version!r}")
+    target = Path(repo) / name / version
+    for parent in target.parents:  # the first one that exists must be a directory
+        if parent.exists():
+            if not parent.is_dir():
+                raise CheckpointError(f"{parent} is not a directory: cannot write {target}")
+            break
+    return target
+
+
 def export_run(run_dir: Path, repo: Path, name: str, version: str, which: str = "best",
                replace: bool = False) -> Path:
     """Copy a training run's `best` or `last` checkpoint to `repo/name/version` (the
     model-repository layout), validating it by loading it first. An existing version is
     refused unless `replace`: a server answers for a version by number, and clients pin
     it, so what a number names changes only on purpose."""
-    if re.fullmatch(r"[1-9][0-9]*", version) is None:
-        raise CheckpointError(f"version must be a positive integer (the model repository's "
-                              f"version folders are 1, 2, ...), got {version!r}")
-    target = Path(repo) / name / version
+    target = version_target(Path(repo), name, version)
     if target.exists() and not replace:
         raise CheckpointError(f"{target} already exists; a model version is written once "
                               "(export as a new version, or pass --replace to overwrite it)")

@@ -17,7 +17,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="run directory (checkpoints, metrics, curves)")
     p.add_argument("--epochs", type=int, default=None, help="epochs (default 10)")
     p.add_argument("--resume", action="store_true",
-                   help="continue the run in --out from its last epoch checkpoint")
+                   help="continue the run in --out from its last epoch checkpoint, with "
+                   "its saved config: only --epochs, --device and --dataset (the same "
+                   "data, moved) may change")
     p.add_argument("--batch-size", type=int, default=None, help="batch size (default 32)")
     p.add_argument("--lr", type=float, default=None, help="Adam learning rate (default 2e-4)")
     p.add_argument("--seed", type=int, default=None, help="seed of everything (default 0)")

@@ -18,6 +18,8 @@ and orientation in metres by the same rigid transform.
 from __future__ import annotations
 
 import json
+import warnings
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -64,16 +66,26 @@ class SceneArrays:
     manifest: dict
 
 
+def read_json(path: Path) -> object:
+    """A JSON file of the dataset; DatasetError naming it when it is not JSON."""
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DatasetError(f"{path}: not valid JSON ({exc})") from None
+
+
 def read_dataset(root: Path, selection: str | None = None) -> SceneArrays:
     """Read every finished scene of dataset `root` (optionally a splits/<selection>.json)."""
     root = Path(root)
     mpath = root / "manifest.json"
     if not mpath.is_file():
         raise DatasetError(f"{root}: no manifest.json (is this a vgiga dataset directory?)")
-    manifest = json.loads(mpath.read_text())
-    if manifest.get("format") != "vgiga-dataset" or manifest.get("format_version") != 1:
-        raise DatasetError(f"{mpath}: expected format 'vgiga-dataset' version 1, got "
-                           f"{manifest.get('format')!r} {manifest.get('format_version')!r}")
+    manifest = read_json(mpath)
+    if not isinstance(manifest, dict) or manifest.get("format") != "vgiga-dataset" or \
+            manifest.get("format_version") != 1:
+        got = (manifest.get("format"), manifest.get("format_version")) if isinstance(
+            manifest, dict) else type(manifest).__name__
+        raise DatasetError(f"{mpath}: expected format 'vgiga-dataset' version 1, got {got!r}")
     files = sorted(p for p in (root / "scenes").glob("*.npz") if not p.name.startswith("."))
     if not files:
         raise DatasetError(f"{root}/scenes: no scene files")
@@ -82,12 +94,25 @@ def read_dataset(root: Path, selection: str | None = None) -> SceneArrays:
         spath = root / "splits" / f"{selection}.json"
         if not spath.is_file():
             raise DatasetError(f"{spath}: selection {selection!r} not found")
-        sel = json.loads(spath.read_text())
+        sel = read_json(spath)
         if not isinstance(sel, dict) or sel.get("format") != "vgiga-selection":
             raise DatasetError(f"{spath}: not a 'vgiga-selection' file")
+        pairs = sel.get("grasps")
+        if not isinstance(pairs, list) or not all(
+                isinstance(x, list) and len(x) == 2 and isinstance(x[1], int) for x in pairs):
+            raise DatasetError(f"{spath}: 'grasps' must be a list of [scene_id, grasp index] "
+                               "pairs")
         chosen = {}
-        for sid, gi in sel["grasps"]:
+        for sid, gi in pairs:
             chosen.setdefault(str(sid), []).append(int(gi))
+        covered = manifest.get("splits", {}).get("scenes") if isinstance(
+            manifest.get("splits"), dict) else None
+        if covered != len(files):
+            made = (f"was made for {covered} scenes" if covered is not None else
+                    "is not marked as covering them in the manifest")
+            warnings.warn(f"{spath}: the selection {made}, but {root} now has {len(files)} "
+                          f"scenes (grown since `vgiga balance`?): scenes it does not list "
+                          f"are not trained on; rerun `vgiga balance {root}`", stacklevel=2)
     ids, tsdfs, occ_p, occ_l = [], [], [], []
     per: dict[str, list[np.ndarray]] = {k: [] for k in
                                         ("scene", "gidx", "pos", "quat", "width", "label",
@@ -96,8 +121,12 @@ def read_dataset(root: Path, selection: str | None = None) -> SceneArrays:
         sid = path.stem
         if chosen is not None and sid not in chosen:
             continue
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in REQUIRED if k in z}
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                data = {k: z[k] for k in REQUIRED if k in z}
+        except (zipfile.BadZipFile, EOFError, ValueError, OSError, KeyError) as exc:
+            raise DatasetError(f"{path}: not a readable scene file ({type(exc).__name__}: "
+                               f"{exc})") from None
         missing = sorted(set(REQUIRED) - set(data))
         if missing:
             raise DatasetError(f"{path}: missing arrays {missing}")

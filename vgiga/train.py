@@ -67,9 +67,23 @@ class Confusion:
 
 
 def pick_device(name: str) -> torch.device:
+    """auto (CUDA when this torch sees a GPU), cpu, cuda or cuda:N; ConfigError otherwise."""
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
+    try:
+        device = torch.device(name)
+    except RuntimeError:
+        device = None
+    if device is None or device.type not in ("cpu", "cuda"):
+        raise ConfigError(f"--device {name!r}: expected auto, cpu, cuda or cuda:N")
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ConfigError(f"--device {name}: this torch ({torch.__version__}) sees no CUDA "
+                              "GPU; use --device cpu or auto (README: installing the CUDA "
+                              "build)")
+        if device.index is not None and device.index >= torch.cuda.device_count():
+            raise ConfigError(f"--device {name}: only {torch.cuda.device_count()} GPU(s)")
+    return device
 
 
 def _to(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
@@ -189,15 +203,30 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False,
             raise FileNotFoundError(f"{out}: nothing to resume (no train_config.json or "
                                     f"last/{STATE}); start without --resume")
         saved = from_dict(TrainConfig, json.loads(cfg_path.read_text()))
-        if dataclasses.replace(saved, epochs=cfg.epochs) != cfg:
+        # --epochs may grow, --device may change, --dataset may name the same data elsewhere
+        if dataclasses.replace(saved, epochs=cfg.epochs, device=cfg.device,
+                               dataset=cfg.dataset) != cfg:
             raise ConfigError(f"{out}: --resume with a different config than the run's "
-                              f"train_config.json (only --epochs may change)")
+                              f"train_config.json (only --epochs, --device and where "
+                              f"--dataset lies may change)")
+        done = int(json.loads((out / "last" / STATE).read_text())["epoch"])
+        if cfg.epochs < done:
+            raise ConfigError(f"{out}: the run is at epoch {done}; --epochs {cfg.epochs} "
+                              f"would end before it (pass --epochs {done} or more)")
     elif (out / "last").exists():
         raise FileExistsError(f"{out} already holds a run; pass --resume or a new --out")
+    # everything that can refuse the run runs before the run directory is written
+    device = pick_device(cfg.device)
+    arrays = read_dataset(Path(cfg.dataset), cfg.selection)
+    if resume:
+        _check_same_data(out, arrays.manifest, cfg.dataset)
+        if cfg.epochs == done:
+            print(f"{out}: already at epoch {done} of {cfg.epochs}; nothing to do (pass a "
+                  f"larger --epochs to train on)", flush=True)
+            return _read_metrics(out / "metrics.csv")
     out.mkdir(parents=True, exist_ok=True)
     _atomic_text(cfg_path, json.dumps(to_dict(cfg), indent=2) + "\n")
 
-    device = pick_device(cfg.device)
     torch.manual_seed(cfg.seed)
     model = build_model(cfg.model).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
@@ -216,7 +245,6 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False,
         best_acc = float(state["best_val_acc"])
         rows = [r for r in _read_metrics(out / "metrics.csv") if r["epoch"] <= start_epoch]
 
-    arrays = read_dataset(Path(cfg.dataset), cfg.selection)
     train_rows, val_rows = split_rows(arrays, cfg.val_fraction, cfg.seed)
     if cfg.grasps_per_item > 1:
         train_ds = SceneGroupDataset(arrays, train_rows, cfg.grasps_per_item, cfg.occ_points,
@@ -314,14 +342,18 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False,
             save_file(tensors, str(d / OPTIM))
             (d / STATE).write_text(json.dumps(state, indent=1))
 
-        export_model(model, ckpt, out / "last", {**card, "name": out.name,
-                                                   "version": f"epoch-{epoch + 1}"},
-                     extra_writer=extra)
+        # last/ is the commit point (resume starts from it), so it is written last: an
+        # interrupt before it leaves the epoch to be rerun, which rewrites the same
+        # metrics row and best/ (the run is deterministic); rows past last/ are dropped
+        # on resume.
+        _write_metrics(rows, out / "metrics.csv")
+        plot_curves(rows, out / "curves.png")
         if improved:
             export_model(model, ckpt, out / "best", {**card, "name": out.name,
                                                        "version": f"epoch-{epoch + 1}"})
-        _write_metrics(rows, out / "metrics.csv")
-        plot_curves(rows, out / "curves.png")
+        export_model(model, ckpt, out / "last", {**card, "name": out.name,
+                                                   "version": f"epoch-{epoch + 1}"},
+                     extra_writer=extra)
         if progress:
             shown = {k: round(v, 4) for k, v in row.items() if isinstance(v, float)}
             print(f"epoch {epoch + 1}: {shown}", flush=True)
@@ -329,6 +361,54 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False,
 
 
 INIT = "init.json"
+
+
+def _check_same_data(out: Path, manifest: dict, dataset: str) -> None:
+    """On resume: the dataset (wherever it lies now) is the one the run trained on, by
+    the manifest recorded in its last checkpoint's card."""
+    from vgiga.checkpoint import CARD_JSON
+
+    card_path = out / "last" / CARD_JSON
+    try:
+        recorded = json.loads(card_path.read_text())["training_data"]["manifest"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return  # an older run without the record: the config check above stands
+    if recorded != manifest:
+        raise ConfigError(f"--dataset {dataset}: not the data this run trained on (its "
+                          f"manifest.json differs from the one recorded in {card_path}); "
+                          "resume with that dataset, or start a new run")
+
+
+def resume_config(args: Any, saved: TrainConfig) -> TrainConfig:
+    """The run's saved config for `--resume`, with what may change on resume taken from
+    the flags (--epochs, --device, --dataset: the same data, perhaps moved). A flag that
+    asks for anything else different is refused, naming it, instead of being ignored."""
+    given = {"batch_size": args.batch_size, "lr": args.lr, "seed": args.seed,
+             "val_fraction": args.val_fraction, "selection": args.selection,
+             "max_steps_per_epoch": args.max_steps_per_epoch,
+             "grasps_per_item": args.grasps_per_item}
+    differ = [f"--{k.replace('_', '-')} {v!r} (the run has {getattr(saved, k)!r})"
+              for k, v in given.items() if v is not None and v != getattr(saved, k)]
+    if args.model != saved.model.name:
+        differ.append(f"--model {args.model!r} (the run trains {saved.model.name!r})")
+    if args.augment and not saved.augment:
+        differ.append("--augment (the run trains without)")
+    if args.set:
+        changed = from_dict(ModelConfig, {**to_dict(saved.model), **_parse_overrides(args.set)})
+        if changed != saved.model:
+            differ.append(f"--set {' '.join(args.set)} (not the run's model config)")
+    init = getattr(args, "init", None)
+    if init is not None and init != saved.init:
+        differ.append(f"--init {init!r} (the run has {saved.init!r})")
+    if differ:
+        raise ConfigError(f"{args.out}: --resume continues the run as configured in its "
+                          f"train_config.json; these flags differ from it: "
+                          f"{'; '.join(differ)}. Only --epochs, --device and --dataset (the "
+                          f"same data in another place) may change")
+    cfg = dataclasses.replace(saved, epochs=args.epochs or saved.epochs,
+                              device=args.device or saved.device, dataset=str(args.dataset))
+    cfg.validate()
+    return cfg
 
 
 def _init_provenance(cfg: TrainConfig, out: Path, resume: bool) -> dict[str, Any] | None:
@@ -430,8 +510,7 @@ def train_command(args: Any) -> int:
                 raise FileNotFoundError(f"{args.out}: nothing to resume (no "
                                         f"train_config.json); start without --resume")
             saved = from_dict(TrainConfig, json.loads(saved_path.read_text()))
-            cfg = dataclasses.replace(saved, epochs=args.epochs or saved.epochs)
-            cfg.validate()
+            cfg = resume_config(args, saved)
         else:
             cfg = build_train_config(args)
         train(cfg, Path(args.out), resume=args.resume)

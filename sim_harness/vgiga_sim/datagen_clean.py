@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -38,18 +39,29 @@ def select(root: Path, seed: int = 0) -> dict[str, dict[str, int]]:
     manifest_path = root / MANIFEST
     if not manifest_path.is_file():
         raise DatasetError(f"{root} has no {MANIFEST}: not a vgiga dataset")
+    try:
+        manifest = json.loads(manifest_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DatasetError(f"{manifest_path}: not valid JSON ({exc})") from None
+    if not isinstance(manifest, dict):
+        raise DatasetError(f"{manifest_path}: not a vgiga dataset manifest")
     ids: list[str] = []
     grasp: list[np.ndarray] = []
     labels: list[np.ndarray] = []
     keep: list[np.ndarray] = []
-    for path in sorted((root / SCENES).glob("*.npz")):
-        with np.load(path) as d:
-            pos = d["grasp_pos"].astype(np.float64)
-            inside = np.all((pos >= CLEAN_LOWER) & (pos <= CLEAN_UPPER), axis=1)
-            ids.append(path.stem)
-            grasp.append(np.flatnonzero(inside))
-            labels.append(d["label"][inside].astype(bool))
-            keep.append(inside)
+    for path in sorted(p for p in (root / SCENES).glob("*.npz") if not p.name.startswith(".")):
+        try:
+            with np.load(path, allow_pickle=False) as d:
+                pos = d["grasp_pos"].astype(np.float64)
+                scene_labels = d["label"].astype(bool)
+        except (zipfile.BadZipFile, EOFError, ValueError, OSError, KeyError) as exc:
+            raise DatasetError(f"{path}: not a readable scene file ({type(exc).__name__}: "
+                               f"{exc})") from None
+        inside = np.all((pos >= CLEAN_LOWER) & (pos <= CLEAN_UPPER), axis=1)
+        ids.append(path.stem)
+        grasp.append(np.flatnonzero(inside))
+        labels.append(scene_labels[inside])
+        keep.append(inside)
     scene_of = np.concatenate([np.full(len(g), i) for i, g in enumerate(grasp)]) \
         if grasp else np.zeros(0, dtype=int)
     index = np.concatenate(grasp) if grasp else np.zeros(0, dtype=int)
@@ -78,7 +90,6 @@ def select(root: Path, seed: int = 0) -> dict[str, dict[str, int]]:
     _write_json(root / SPLITS / "balanced.json", {
         "format": "vgiga-selection", "selection": "balanced", **bounds,
         **counts["balanced"], "grasps": pairs(chosen)})
-    manifest = json.loads(manifest_path.read_text())
     manifest.update(cleaned=True, balanced=True, splits={**counts, "scenes": len(ids)})
     atomic_write(manifest_path, (json.dumps(manifest, indent=2) + "\n").encode())
     return counts

@@ -474,11 +474,15 @@ def generate_command(args: argparse.Namespace) -> int:
          "--out", Path(args.out).resolve().name]
         + (["--objects", args.objects] if args.objects else [])
         + (["--ray", args.ray] if args.ray else []))
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        print(f"error: --out {out}: exists and is not a directory", file=sys.stderr)
+        return 2
     t0 = time.perf_counter()
     try:
-        data = generate(config, Path(args.out), workers=args.workers, resume=args.resume,
+        data = generate(config, out, workers=args.workers, resume=args.resume,
                         ray_address=args.ray, progress=not args.quiet, command=command)
-    except (DatasetError, MeshError, ObjectLoadError, KeyError, ValueError) as exc:
+    except (DatasetError, MeshError, ObjectLoadError, KeyError, ValueError, OSError) as exc:
         print(f"error: {exc.args[0] if isinstance(exc, KeyError) else exc}", file=sys.stderr)
         return 2
     c = data.counts

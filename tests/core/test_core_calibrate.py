@@ -101,5 +101,15 @@ def test_calibrate_writes_a_calibrated_version_with_the_same_weights(tiny_datase
         (other / "scenes").mkdir(exist_ok=True)
         (other / "scenes" / p.name).write_bytes(p.read_bytes())
     assert main(["calibrate", str(run / "best"), "--dataset", str(other), "--out",
-                 str(tmp_path / "x")]) == 2
+                 str(tmp_path / "models" / "vg" / "3")]) == 2
     assert "was trained on dataset" in capsys.readouterr().err
+    # --out must be a place the server serves from, checked before the fit runs
+    (tmp_path / "afile").write_text("x")
+    for bad, says in (("models/vg/latest", "positive integer"), ("models/vg/0", "positive "
+                      "integer"), ("models/.vg/4", "model name"), ("afile/vg/1", "not a "
+                      "directory")):
+        assert main(["calibrate", str(run / "best"), "--dataset", str(tiny_dataset),
+                     "--out", str(tmp_path / bad)]) == 2
+        err = capsys.readouterr().err
+        assert "REPO/NAME/VERSION" in err and says in err, err
+        assert "calibrate:" not in err  # refused before the fit printed anything

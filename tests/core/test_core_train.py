@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+from pathlib import Path
 
 import pytest
 from safetensors.torch import load_file
@@ -149,3 +150,147 @@ def test_train_init_refuses_a_wrong_model_or_directory(tiny_dataset, tmp_path, c
                  str(tmp_path / "i"), "--init", str(base / "best"), "--max-steps-per-epoch",
                  "1", "--set", "c_dim=16"]) == 2
     assert "do not fit" in capsys.readouterr().err
+
+
+def test_resume_refuses_changed_flags_and_takes_the_same_data_moved(tiny_dataset, tmp_path,
+                                                                     capsys):
+    import shutil
+
+    out = tmp_path / "r"
+    assert _train(tiny_dataset, out, "--epochs", "1") == 0
+    saved = (out / "train_config.json").read_text()
+    capsys.readouterr()
+    assert _train(tiny_dataset, out, "--epochs", "2", "--resume", "--lr", "5") == 2
+    assert "--lr 5.0 (the run has 0.0002)" in capsys.readouterr().err
+    assert main(["train", "--dataset", str(tiny_dataset), "--model", "giga", "--out",
+                 str(out), "--epochs", "2", "--resume"]) == 2
+    assert "--model 'giga' (the run trains 'vgiga')" in capsys.readouterr().err
+    # fewer epochs than done is refused; as many is a no-op that says so; neither
+    # touches the run's config
+    assert _train(tiny_dataset, out, "--epochs", "2", "--resume") == 0
+    assert _train(tiny_dataset, out, "--epochs", "1", "--resume") == 2
+    assert "the run is at epoch 2" in capsys.readouterr().err
+    assert _train(tiny_dataset, out, "--epochs", "2", "--resume") == 0
+    assert "already at epoch 2 of 2" in capsys.readouterr().out
+    assert json.loads((out / "train_config.json").read_text())["epochs"] == 2
+    # the same data in another place resumes; other data does not
+    moved = tmp_path / "elsewhere" / "ds"
+    shutil.copytree(tiny_dataset, moved)
+    assert _train(moved, out, "--epochs", "3", "--resume") == 0
+    with open(out / "metrics.csv") as f:
+        assert [r["epoch"] for r in csv.DictReader(f)] == ["1", "2", "3"]
+    other = tmp_path / "other" / "ds"
+    shutil.copytree(tiny_dataset, other)
+    manifest = json.loads((other / "manifest.json").read_text())
+    (other / "manifest.json").write_text(json.dumps(dict(manifest, seed=99)))
+    assert _train(other, out, "--epochs", "4", "--resume") == 2
+    assert "not the data this run trained on" in capsys.readouterr().err
+    assert json.loads(saved)["epochs"] == 1
+
+
+@pytest.mark.parametrize("when", ["before", "after"])
+def test_an_interrupt_between_epoch_files_loses_nothing(tiny_dataset, tmp_path, monkeypatch,
+                                                        when):
+    """last/ (the resume point) is written after the epoch's metrics row and best/: an
+    interrupt before it reruns that epoch, one after it has lost nothing; either way the
+    run ends as an uninterrupted one."""
+    import vgiga.train as train_mod
+
+    full, part = tmp_path / "full", tmp_path / "part"
+    assert _train(tiny_dataset, full, "--epochs", "2") == 0
+    real, calls = train_mod.export_model, []
+
+    def interrupted(model, ckpt, target, *a, **kw):
+        calls.append(target.name)
+        epoch2_last = target.name == "last" and calls.count("last") == 2
+        if epoch2_last and when == "before":
+            raise KeyboardInterrupt  # Ctrl-C just before epoch 2's last/
+        out = real(model, ckpt, target, *a, **kw)
+        if epoch2_last:
+            raise KeyboardInterrupt  # ... or just after it
+        return out
+
+    monkeypatch.setattr(train_mod, "export_model", interrupted)
+    assert _train(tiny_dataset, part, "--epochs", "2") == 130
+    monkeypatch.setattr(train_mod, "export_model", real)
+    assert _train(tiny_dataset, part, "--epochs", "2", "--resume") == 0
+    for which in ("best", "last"):
+        a = load_file(str(full / which / "model.safetensors"))
+        b = load_file(str(part / which / "model.safetensors"))
+        assert all((a[k] == b[k]).all() for k in a), which
+    with open(part / "metrics.csv") as f, open(full / "metrics.csv") as g:
+        assert [r["val_acc"] for r in csv.DictReader(f)] == \
+            [r["val_acc"] for r in csv.DictReader(g)]
+
+
+def test_a_start_that_is_refused_writes_no_run_directory(tiny_dataset, tmp_path, capsys):
+    import torch
+
+    bad = ["--device", "tpu"] if torch.cuda.is_available() else ["--device", "cuda"]
+    for flags, says in ((bad, "--device"), (["--device", "gpu"], "expected auto, cpu")):
+        out = tmp_path / "never"
+        assert _train(tiny_dataset, out, "--epochs", "1", *flags) == 2
+        assert says in capsys.readouterr().err
+        assert not out.exists()
+
+
+def test_a_damaged_dataset_is_a_clear_error(tiny_dataset, tmp_path, capsys):
+    import shutil
+
+    def damaged(name: str) -> Path:
+        d = tmp_path / name / "ds"
+        shutil.copytree(tiny_dataset, d)
+        return d
+
+    bad_json = damaged("json")
+    (bad_json / "manifest.json").write_text("{bad")
+    scene = sorted((tiny_dataset / "scenes").glob("*.npz"))[0]
+    cut = damaged("cut")
+    (cut / "scenes" / scene.name).write_bytes(scene.read_bytes()[:5000])
+    nosel = damaged("sel")
+    (nosel / "splits").mkdir(exist_ok=True)
+    (nosel / "splits" / "x.json").write_text(json.dumps({"format": "vgiga-selection"}))
+    for ds, extra, says in ((bad_json, [], "not valid JSON"),
+                            (cut, [], "not a readable scene file"),
+                            (nosel, ["--selection", "x"], "'grasps' must be a list")):
+        assert _train(ds, tmp_path / f"run-{ds.parent.name}", "--epochs", "1", *extra) == 2
+        err = capsys.readouterr().err
+        assert says in err and str(ds) in err and "Traceback" not in err
+
+
+def test_a_selection_older_than_the_dataset_warns(tiny_dataset, tmp_path):
+    import shutil
+
+    from vgiga.dataset import read_dataset
+
+    ds = tmp_path / "ds"
+    shutil.copytree(tiny_dataset, ds)
+    first = sorted((ds / "scenes").glob("*.npz"))[0].stem
+    (ds / "splits").mkdir(exist_ok=True)
+    (ds / "splits" / "x.json").write_text(json.dumps(
+        {"format": "vgiga-selection", "grasps": [[first, 0], [first, 1]]}))
+    manifest = json.loads((ds / "manifest.json").read_text())
+    (ds / "manifest.json").write_text(json.dumps(dict(manifest, splits={"scenes": 3})))
+    with pytest.warns(UserWarning, match="made for 3 scenes, but .* now has 4 scenes"):
+        read_dataset(ds, "x")
+    (ds / "manifest.json").write_text(json.dumps(dict(manifest, splits={"scenes": 4})))
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert read_dataset(ds, "x").scene_ids == [first]
+
+
+def test_export_refuses_a_name_the_server_would_not_serve(tiny_dataset, tmp_path, capsys):
+    run = tmp_path / "run"
+    assert _train(tiny_dataset, run, "--epochs", "1") == 0
+    repo = tmp_path / "models"
+    for name in ("../evil", "", ".hidden", "-x", "a/b"):
+        assert main(["export", str(run), "--repo", str(repo), f"--name={name}",
+                     "--version", "1"]) == 2
+        assert "model name must be" in capsys.readouterr().err
+    (tmp_path / "afile").write_text("x")
+    assert main(["export", str(run), "--repo", str(tmp_path / "afile"), "--name", "vg",
+                 "--version", "1"]) == 2
+    assert "is not a directory" in capsys.readouterr().err
+    assert not (tmp_path / "evil").exists() and not repo.exists()
