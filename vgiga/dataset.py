@@ -105,14 +105,18 @@ def read_dataset(root: Path, selection: str | None = None) -> SceneArrays:
         chosen = {}
         for sid, gi in pairs:
             chosen.setdefault(str(sid), []).append(int(gi))
-        covered = manifest.get("splits", {}).get("scenes") if isinstance(
-            manifest.get("splits"), dict) else None
-        if covered != len(files):
+        # `vgiga balance` records the scene count it covered in the manifest, and
+        # `vgiga generate --resume` drops that record when it adds scenes; a selection
+        # written by hand (no clipping bounds) says nothing about coverage.
+        splits = manifest.get("splits")
+        covered = splits.get("scenes") if isinstance(splits, dict) else None
+        by_balance = "lower_m" in sel
+        if (covered is not None and covered != len(files)) or (covered is None and by_balance):
             made = (f"was made for {covered} scenes" if covered is not None else
-                    "is not marked as covering them in the manifest")
-            warnings.warn(f"{spath}: the selection {made}, but {root} now has {len(files)} "
-                          f"scenes (grown since `vgiga balance`?): scenes it does not list "
-                          f"are not trained on; rerun `vgiga balance {root}`", stacklevel=2)
+                    "was made by `vgiga balance` before the dataset last grew")
+            warnings.warn(f"{spath}: the selection {made}, and {root} now has {len(files)} "
+                          f"scenes: scenes it does not list are not trained on; rerun "
+                          f"`vgiga balance {root}`", stacklevel=2)
     ids, tsdfs, occ_p, occ_l = [], [], [], []
     per: dict[str, list[np.ndarray]] = {k: [] for k in
                                         ("scene", "gidx", "pos", "quat", "width", "label",

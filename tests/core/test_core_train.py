@@ -267,17 +267,25 @@ def test_a_selection_older_than_the_dataset_warns(tiny_dataset, tmp_path):
     shutil.copytree(tiny_dataset, ds)
     first = sorted((ds / "scenes").glob("*.npz"))[0].stem
     (ds / "splits").mkdir(exist_ok=True)
-    (ds / "splits" / "x.json").write_text(json.dumps(
-        {"format": "vgiga-selection", "grasps": [[first, 0], [first, 1]]}))
+    sel = {"format": "vgiga-selection", "lower_m": 0.02, "grasps": [[first, 0], [first, 1]]}
+    (ds / "splits" / "x.json").write_text(json.dumps(sel))
     manifest = json.loads((ds / "manifest.json").read_text())
+    manifest.pop("splits", None)
     (ds / "manifest.json").write_text(json.dumps(dict(manifest, splits={"scenes": 3})))
-    with pytest.warns(UserWarning, match="made for 3 scenes, but .* now has 4 scenes"):
+    with pytest.warns(UserWarning, match="made for 3 scenes, and .* now has 4 scenes"):
         read_dataset(ds, "x")
-    (ds / "manifest.json").write_text(json.dumps(dict(manifest, splits={"scenes": 4})))
+    (ds / "manifest.json").write_text(json.dumps(manifest))  # grown: the mark dropped
+    with pytest.warns(UserWarning, match="before the dataset last grew"):
+        read_dataset(ds, "x")
     import warnings
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")
+        (ds / "manifest.json").write_text(json.dumps(dict(manifest, splits={"scenes": 4})))
+        assert read_dataset(ds, "x").scene_ids == [first]
+        sel.pop("lower_m")  # written by hand: no claim about coverage, no warning
+        (ds / "manifest.json").write_text(json.dumps(manifest))
+        (ds / "splits" / "x.json").write_text(json.dumps(sel))
         assert read_dataset(ds, "x").scene_ids == [first]
 
 
