@@ -35,7 +35,7 @@ from safetensors.torch import load_file, save_file
 
 import vgiga
 from vgiga.config import ConfigError, InferenceConfig, ModelConfig, from_dict, to_dict
-from vgiga.grasps import DetectParams, DetectResult, TsdfVolume
+from vgiga.grasps import MODEL_NAME, DetectParams, DetectResult, TsdfVolume
 from vgiga.inference import Detector
 from vgiga.models import (
     ENCODER_NOTES,
@@ -316,10 +316,7 @@ def load_model_version(path: Path) -> ModelVersion:
     )
 
 
-# What the server serves (vgiga_service.contract's model-name rule; its repository scan
-# also skips dot folders) and the repository's version folders.
-MODEL_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
-VERSION_NAME = re.compile(r"[1-9][0-9]*")
+VERSION_NAME = re.compile(r"[1-9][0-9]*")  # the model repository's version folders
 
 
 def version_target(repo: Path, name: str, version: str) -> Path:

@@ -8,11 +8,17 @@ No torch here, so the service's contract layer can import it cheaply.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from vgiga_proto import grid
+
+# A model's name, as requests give it and as the model repository's folders are named:
+# 1-64 letters, digits, '.', '_' or '-', starting with a letter or digit (the
+# repository's scan skips dot folders). The service's contract and `vgiga export` share it.
+MODEL_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 
 
 @dataclass(frozen=True)

@@ -25,14 +25,13 @@ from typing import Any
 
 import numpy as np
 
-from vgiga.grasps import DetectParams, DetectResult, TsdfVolume
+from vgiga.grasps import MODEL_NAME, DetectParams, DetectResult, TsdfVolume
 from vgiga_proto import grid, vgiga_pb2
 from vgiga_service.errors import ErrorKind, ServiceError, invalid
 
 TSDF_DTYPE = "float32"
 TSDF_NBYTES = int(np.prod(grid.SHAPE)) * 4  # 256000
 _DEFAULTS = DetectParams()
-_MODEL_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
 _REQUEST_ID = re.compile(r"^[A-Za-z0-9._:\-]{1,128}$")
 ORIGIN_LIMIT_M = 1000.0
 MAX_SEED = 2**63 - 1
@@ -162,7 +161,7 @@ def _as_bool(spec: FieldSpec, value: Any, from_text: bool) -> bool:
 
 
 def _as_str(spec: FieldSpec, value: Any, from_text: bool) -> str:
-    if not isinstance(value, str) or not _MODEL_NAME.match(value):
+    if not isinstance(value, str) or not MODEL_NAME.fullmatch(value):
         raise invalid(spec.name, "must be a model name of 1-64 letters, digits, '.', '_' or "
                       f"'-', got {value!r}")
     return value
