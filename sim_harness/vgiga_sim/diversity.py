@@ -74,6 +74,8 @@ class DiversityConfig(RunSettings):
         for name in ("scenes", "gt_points", "max_grasps", "top_k"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.scene_seed < 0:
+            raise ValueError(f"scene_seed must be >= 0, got {self.scene_seed}")
         if any(t < 0 for t in self.temperatures):
             raise ValueError(f"temperatures must be >= 0, got {self.temperatures}")
 

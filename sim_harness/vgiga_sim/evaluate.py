@@ -150,6 +150,8 @@ class EvalConfig(RunSettings):
             raise ValueError("at least one seed is needed")
         if len(set(self.seeds)) != len(self.seeds):
             raise ValueError(f"seeds repeat: {self.seeds}")
+        if any(seed < 0 for seed in self.seeds):
+            raise ValueError(f"seeds must be >= 0, got {self.seeds}")
         if self.workers < 1:
             raise ValueError(f"workers must be >= 1, got {self.workers}")
         if self.max_consecutive_failures < 1:
@@ -402,7 +404,8 @@ class RoundRunner:
                 break
             requests.append({"step": step, "latency_ms": latency_ms,
                              "server_ms": resp.timing_ms.get("total"),
-                             "num_grasps": len(resp.grasps), "model_version": resp.model.version})
+                             "num_grasps": len(resp.grasps), "model_version": resp.model.version,
+                             "model_digest": resp.model.digest})
             if not resp.grasps:
                 if snap:
                     snapshots[f"{seed}-{round_id}-{step}.npz"] = self._snapshot(
@@ -621,6 +624,22 @@ def _check_resume(cfg: EvalConfig, out: Path) -> None:
     if changed:
         raise EvaluationError(f"{out} holds rounds of a different protocol ({'; '.join(changed)})"
                               "; use another --out or the same settings")
+    # A rerun may add seeds, rounds and models; one that leaves some out would rewrite the
+    # logs, summary and report without the rounds already run.
+    old_models = set(old.get("models") or ["(the default model)"])
+    new_models = set(cfg.models or ["(the default model)"])
+    dropped = [f"seeds {sorted(set(old.get('seeds', [])) - set(cfg.seeds))}"
+               if set(old.get("seeds", [])) - set(cfg.seeds) else "",
+               f"rounds {cfg.rounds}..{old['rounds'] - 1}"
+               if old.get("rounds", 0) > cfg.rounds else "",
+               f"models {sorted(old_models - new_models)}" if old_models - new_models else ""]
+    dropped = [d for d in dropped if d]
+    if dropped:
+        raise EvaluationError(f"{out} holds a run of --seeds {old.get('seeds')} --rounds "
+                              f"{old.get('rounds')} --model {old.get('models') or '(default)'}; "
+                              f"this one leaves out {', '.join(dropped)}, so its report would "
+                              "drop them: pass them too (a rerun may add seeds, rounds and "
+                              "models) or use another --out")
 
 
 def _check_round_version(path: Path, model: ModelRef, out: Path) -> None:
@@ -638,12 +657,14 @@ def _check_round_version(path: Path, model: ModelRef, out: Path) -> None:
             f"{out} holds rounds of {model.label} answered by version {was}, but the server "
             f"now answers with version {model.serving}; use another --out, or pin the old "
             f"version (--model {model.name}:{old[0]})")
-    digests = sorted({q["model_digest"] for q in rec.get("requests", [])
+    # every request records its digest; rounds written before that carry it in their steps
+    digests = sorted({q["model_digest"] for q in rec.get("requests", []) + rec.get("steps", [])
                       if q.get("model_digest")})
-    if model.digest and digests and digests != [model.digest]:
+    other = [d for d in digests if d != model.digest]
+    if model.digest and other:
         raise EvaluationError(
             f"{out} holds rounds of {model.label} version {model.serving} answered by other "
-            f"weights (digest {digests[0][:12]}, now {model.digest[:12]}: the version was "
+            f"weights (digest {other[0][:12]}, now {model.digest[:12]}: the version was "
             "replaced); use another --out")
 
 

@@ -15,8 +15,7 @@ from typing import Any
 
 def _add_server_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--server", default=None,
-                   help="server address: http://HOST:PORT for REST, HOST:PORT with --grpc "
-                        "(required unless --report-only)")
+                   help="server address: http://HOST:PORT for REST, HOST:PORT with --grpc")
     p.add_argument("--grpc", action="store_true", help="talk gRPC instead of REST")
     p.add_argument("--scene", default="pile", choices=["pile", "packed"], help="scene kind")
     p.add_argument("--objects", default=None, metavar="SET",
@@ -87,6 +86,7 @@ def _common(args: argparse.Namespace) -> dict:
 def _main(make_config: Callable[[], Any], run: Callable[[Any], Any],
           describe: Callable[[Any], str], outputs: str) -> int:
     """Config errors exit 2, a run that cannot finish exits 1 (its message says why)."""
+    from vgiga_client import VgigaError
     from vgiga_sim.evaluate import EvaluationError
 
     try:
@@ -94,11 +94,24 @@ def _main(make_config: Callable[[], Any], run: Callable[[Any], Any],
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    out = Path(cfg.out)
+    if (out.exists() and not out.is_dir()) or any(p.exists() and not p.is_dir()
+                                               for p in out.parents):
+        print(f"error: --out {out}: a file is in the way (it must be a folder)",
+              file=sys.stderr)
+        return 2
     try:
         result = run(cfg)
     except (EvaluationError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
+    except VgigaError as exc:  # the server refused, or could not be reached
+        code = getattr(exc, "code", "")
+        print(f"error: {code + ': ' if code else ''}{exc}", file=sys.stderr)
+        return 1
+    except ValueError as exc:  # e.g. a --server URL the client cannot use
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     print(describe(result))
     print(f"results in {cfg.out} ({outputs})")
     return 0
@@ -112,6 +125,11 @@ def evaluate_command(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     merge = [Path(d) for d in args.merge]
+    missing = [str(d) for d in merge if not (d / "summary.json").is_file()]
+    if missing:  # before any round runs, not after all of them
+        print(f"error: --merge: no summary.json in {', '.join(missing)} (an evaluate "
+              "--out folder)", file=sys.stderr)
+        return 2
     return _main(
         lambda: evaluate.EvalConfig.from_dict({
             **_common(args), "rounds": args.rounds, "seeds": args.seeds,

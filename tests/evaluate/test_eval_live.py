@@ -6,6 +6,7 @@ import csv
 import json
 import multiprocessing
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -135,6 +136,37 @@ def test_unknown_model_and_changed_protocol_are_refused(live_server, tmp_path):
         evaluate.EvalConfig.from_dict(eval_config(live_server.url, tmp_path, noise="foo"))
     with pytest.raises(ValueError, match="unknown EvalConfig keys \\['roundz'\\]"):
         evaluate.EvalConfig.from_dict({"server": "x", "out": "y", "roundz": 3})
+    with pytest.raises(ValueError, match="seeds must be >= 0"):
+        evaluate.EvalConfig.from_dict(eval_config(live_server.url, tmp_path, seeds=[-1]))
+    # a rerun may add seeds, rounds and models, not leave some out (its report would drop
+    # the rounds already run)
+    for change, says in (({"seeds": [1]}, "seeds [0]"), ({"models": ["giga"]}, "models")):
+        with pytest.raises(evaluate.EvaluationError, match=re.escape(f"leaves out {says}")):
+            evaluate.run_evaluation(eval_config(live_server.url, out, **change))
+    (out / "config.json").write_text(json.dumps(evaluate.EvalConfig.from_dict(
+        eval_config(live_server.url, out, rounds=3)).to_dict()))
+    with pytest.raises(evaluate.EvaluationError, match=re.escape("leaves out rounds 1..2")):
+        evaluate.run_evaluation(eval_config(live_server.url, out))
+
+
+def test_cli_errors_are_one_line_before_any_round(live_server, tmp_path):
+    (tmp_path / "afile").write_text("x")
+    cases = [
+        (["--server", "ftp://x:1"], 2, "unknown scheme 'ftp'"),
+        (["--server", "http://127.0.0.1:1", "--retry-budget", "0.5"], 1, "error:"),
+        (["--server", live_server.url, "--out", str(tmp_path / "afile")], 2,
+         "a file is in the way"),
+        (["--server", live_server.url, "--merge", str(tmp_path / "nodir")], 2,
+         "--merge: no summary.json"),
+        (["--server", live_server.url, "--seeds", "-1"], 2, "seeds must be >= 0"),
+    ]
+    for args, code, says in cases:
+        argv = [sys.executable, "-m", "vgiga.cli", "evaluate", "--rounds", "1", "--seeds", "0",
+                "--out", str(tmp_path / "o"), "--no-progress", "--figure-steps", "0", *args]
+        proc = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+        assert proc.returncode == code, (args, proc.stderr)
+        assert says in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    assert not (tmp_path / "o" / "rounds").exists()
 
 
 def test_resume_refuses_rounds_answered_by_another_version(live_server, tmp_path):
@@ -151,9 +183,21 @@ def test_resume_refuses_rounds_answered_by_another_version(live_server, tmp_path
                        match="answered by version 0, but the server now answers with "
                              "version 1; use another --out, or pin"):
         evaluate.run_evaluation(eval_config(live_server.url, out))
-    # the same version number, other weights (a version replaced in place)
+    # the same version number, other weights (a version replaced in place): the digest
+    # the round recorded, in the fields the evaluation itself writes
     for q in rec["requests"]:
+        assert len(q["model_digest"]) == 64
         q["model_version"], q["model_digest"] = 1, "f" * 64
+    done.write_text(json.dumps(rec))
+    with pytest.raises(evaluate.EvaluationError, match="answered by other weights "
+                                                        "\\(digest ffffffffffff, now"):
+        evaluate.run_evaluation(eval_config(live_server.url, out))
+    # a round written before requests recorded digests: its steps have them
+    for q in rec["requests"]:
+        del q["model_digest"]
+    assert rec["steps"], "the round executed no grasp"
+    for st in rec["steps"]:
+        st["model_digest"] = "f" * 64
     done.write_text(json.dumps(rec))
     with pytest.raises(evaluate.EvaluationError, match="answered by other weights "
                                                         "\\(digest ffffffffffff, now"):
