@@ -114,7 +114,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--models", default=None,
                    help="model repository (default: $VGIGA_MODELS, else the shipped models/)")
     p.add_argument("--out", default="runs/demo", help="output folder (reports, server log)")
-    p.add_argument("--scenes", nargs="+", default=["pile", "packed"], help="scene kinds")
+    p.add_argument("--scenes", nargs="+", default=["pile", "packed"], choices=["pile", "packed"],
+                   help="scene kinds")
     p.add_argument("--rounds", type=int, default=3, help="rounds per seed and scene kind")
     p.add_argument("--seeds", type=int, nargs="+", default=[0], help="evaluation seeds")
     p.add_argument("--workers", type=int, default=2, help="simulation worker processes")

@@ -145,9 +145,19 @@ def _default_version(info: Any) -> tuple[str, int | None]:
 
 
 def demo_command(args: argparse.Namespace) -> int:
+    from vgiga_sim.evaluate import EvalConfig
+
     try:
         models = resolve_models_dir(args.models)
-    except FileNotFoundError as exc:
+        # the evaluation's own checks, before a server is started for it
+        for scene in args.scenes:
+            EvalConfig.from_dict({"server": "", "out": str(Path(args.out) / scene),
+                                  "scene": scene, "rounds": args.rounds, "seeds": args.seeds,
+                                  "workers": args.workers})
+        out = Path(args.out)
+        if any(p.exists() and not p.is_dir() for p in (out, *out.parents)):
+            raise ValueError(f"--out {out}: a file is in the way (it must be a folder)")
+    except (FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     try:

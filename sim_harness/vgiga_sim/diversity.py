@@ -201,12 +201,38 @@ def _load_or_make_gt(cfg: DiversityConfig, out: Path, index: int, seed: int, obj
     return gt
 
 
+# Config keys that say how a run reached the server, not what it measured: a run in the
+# same folder that differs only in these (and in its models) adds to the results there.
+NOT_PROTOCOL = frozenset({"models", "server", "transport", "progress", "out",
+                          "retry_budget_s", "retry_initial_s", "retry_max_s",
+                          "request_timeout_s"})
+
+
+def _earlier_results(cfg: DiversityConfig, out: Path) -> dict[str, Any] | None:
+    """The folder's diversity.json when it was measured the same way (its models are then
+    kept beside this run's); EvaluationError when it was measured another way."""
+    path = out / "diversity.json"
+    if not path.is_file():
+        return None
+    prev = json.loads(path.read_text())
+    now = {k: v for k, v in cfg.to_dict().items() if k not in NOT_PROTOCOL}
+    was = {k: v for k, v in prev.get("config", {}).items() if k not in NOT_PROTOCOL}
+    changed = [f"{k}: was {was.get(k)!r}, now {now.get(k)!r}" for k in sorted(set(now) | set(was))
+               if was.get(k) != now.get(k)]
+    if changed:
+        raise EvaluationError(f"{out} holds diversity results measured another way "
+                              f"({'; '.join(changed)}); use another --out or the same settings")
+    return prev
+
+
 def run_diversity(config: DiversityConfig | dict[str, Any]) -> dict[str, Any]:
     """Run the diversity measurement; write and return `out/diversity.json`'s content and
-    rebuild `out/report.md`."""
+    rebuild `out/report.md`. Models measured earlier in the same folder, the same way,
+    stay in it beside this run's (a model measured again is replaced)."""
     cfg = config if isinstance(config, DiversityConfig) else DiversityConfig.from_dict(config)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
+    earlier = _earlier_results(cfg, out)
     object_set = check_scenes(cfg)
     models = resolve_models(cfg)
     temps = [cfg.temperature, *[t for t in cfg.temperatures if t != cfg.temperature]]
@@ -270,6 +296,10 @@ def run_diversity(config: DiversityConfig | dict[str, Any]) -> dict[str, Any]:
             points.append({"temperature": t, **agg})
         if points:
             result["sweep"][label] = points
+    if earlier is not None:
+        for key in ("models", "sweep"):
+            kept = {k: v for k, v in earlier.get(key, {}).items() if k not in result[key]}
+            result[key] = {**kept, **result[key]}
     atomic_write(out / "diversity.json", json.dumps(result, indent=2))
     report.write_report(out)
     return result

@@ -18,7 +18,8 @@ files.
 
 Output folder (`--out`); every file that is (re)written goes through a temporary name and
 a rename, the two logs are appended one whole finished round at a time:
-  config.json                the run's config (a rerun must match its protocol keys)
+  config.json                the run's config (a rerun must match its protocol keys, and
+                             may add seeds, rounds and models but not leave out any it ran)
   rounds/<model>/<seed>-<round>.json   one file per finished round: the source of truth;
                              a rerun skips rounds whose file exists
   grasps.jsonl, rounds.csv   per-grasp log and per-round results, appended as rounds

@@ -167,6 +167,13 @@ def test_cli_errors_are_one_line_before_any_round(live_server, tmp_path):
         assert proc.returncode == code, (args, proc.stderr)
         assert says in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
     assert not (tmp_path / "o" / "rounds").exists()
+    # `vgiga demo` checks the same before it starts a server
+    for args, says in ((["--rounds", "0"], "rounds must be >= 1"),
+                       (["--out", str(tmp_path / "afile")], "a file is in the way")):
+        proc = subprocess.run([sys.executable, "-m", "vgiga.cli", "demo", *args],
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 2 and says in proc.stderr, proc.stderr
+        assert "[demo] starting the server" not in proc.stdout
 
 
 def test_resume_refuses_rounds_answered_by_another_version(live_server, tmp_path):
@@ -223,6 +230,17 @@ def test_tiny_diversity_run_writes_metrics_and_plots(live_server, tmp_path):
     report = (tmp_path / "report.md").read_text()
     assert "## Diversity" in report and "![trade-off](tradeoff.png)" in report
     assert (tmp_path / "success_coverage.png").stat().st_size > 1000
+    # a rerun with one model, measured the same way, keeps the other model's results
+    again = diversity.run_diversity(dict(cfg, models=["giga"]))
+    assert set(again["models"]) == {"vgiga", "giga"} and set(again["sweep"]) == {"vgiga", "giga"}
+    assert again["models"]["vgiga"] == result["models"]["vgiga"]
+    on_disk = json.loads((tmp_path / "diversity.json").read_text())
+    assert set(on_disk["models"]) == {"vgiga", "giga"}
+    # ... and one measured another way is refused before it measures anything
+    with pytest.raises(evaluate.EvaluationError, match="gt_points: was 6, now 7"):
+        diversity.run_diversity(dict(cfg, gt_points=7))
+    with pytest.raises(ValueError, match="scene_seed must be >= 0"):
+        diversity.DiversityConfig.from_dict(dict(cfg, scene_seed=-1))
 
 
 def test_a_dead_worker_ends_the_run_cleanly_and_keeps_rounds(live_server, tmp_path):
