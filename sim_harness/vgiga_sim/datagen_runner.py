@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from vgiga_sim.datagen import FORMAT_VERSION, YAW_COUNT, GenerateConfig, SceneResult, scene_id
-from vgiga_sim.files import atomic_write
+from vgiga_sim.files import atomic_write, not_a_folder
 
 MANIFEST = "manifest.json"
 SCENES = "scenes"
@@ -475,8 +475,8 @@ def generate_command(args: argparse.Namespace) -> int:
         + (["--objects", args.objects] if args.objects else [])
         + (["--ray", args.ray] if args.ray else []))
     out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        print(f"error: --out {out}: exists and is not a directory", file=sys.stderr)
+    if (blocked := not_a_folder(out)) is not None:
+        print(f"error: {blocked}", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
     try:

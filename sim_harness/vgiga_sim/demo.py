@@ -146,6 +146,7 @@ def _default_version(info: Any) -> tuple[str, int | None]:
 
 def demo_command(args: argparse.Namespace) -> int:
     from vgiga_sim.evaluate import EvalConfig
+    from vgiga_sim.files import not_a_folder
 
     try:
         models = resolve_models_dir(args.models)
@@ -154,9 +155,8 @@ def demo_command(args: argparse.Namespace) -> int:
             EvalConfig.from_dict({"server": "", "out": str(Path(args.out) / scene),
                                   "scene": scene, "rounds": args.rounds, "seeds": args.seeds,
                                   "workers": args.workers})
-        out = Path(args.out)
-        if any(p.exists() and not p.is_dir() for p in (out, *out.parents)):
-            raise ValueError(f"--out {out}: a file is in the way (it must be a folder)")
+        if (blocked := not_a_folder(Path(args.out))) is not None:
+            raise ValueError(blocked)
     except (FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -88,17 +88,15 @@ def _main(make_config: Callable[[], Any], run: Callable[[Any], Any],
     """Config errors exit 2, a run that cannot finish exits 1 (its message says why)."""
     from vgiga_client import VgigaError
     from vgiga_sim.evaluate import EvaluationError
+    from vgiga_sim.files import not_a_folder
 
     try:
         cfg = make_config()
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    out = Path(cfg.out)
-    if (out.exists() and not out.is_dir()) or any(p.exists() and not p.is_dir()
-                                               for p in out.parents):
-        print(f"error: --out {out}: a file is in the way (it must be a folder)",
-              file=sys.stderr)
+    if (blocked := not_a_folder(Path(cfg.out))) is not None:
+        print(f"error: {blocked}", file=sys.stderr)
         return 2
     try:
         result = run(cfg)

@@ -8,6 +8,16 @@ import tempfile
 from pathlib import Path
 
 
+def not_a_folder(out: Path) -> str | None:
+    """Why `out` cannot be (or become) an output folder: the message naming the file in the
+    way (`out` itself or one of its parents), or None when it can."""
+    out = Path(out)
+    for p in (out, *out.parents):
+        if p.exists():
+            return None if p.is_dir() else f"--out {out}: {p} is a file, not a folder"
+    return None
+
+
 def atomic_write(path: Path, data: str | bytes) -> None:
     """Write `data` to `path` through a uniquely named temporary file in the same folder
     (`.NAME.tmp-*`, so a crashed writer's leftovers are recognisable), flushed to disk

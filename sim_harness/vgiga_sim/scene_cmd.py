@@ -17,7 +17,7 @@ from vgiga_sim.camera import (
     eval_side_view,
     render,
 )
-from vgiga_sim.files import atomic_write
+from vgiga_sim.files import atomic_write, not_a_folder
 from vgiga_sim.noise import apply_noise
 from vgiga_sim.scenes import SceneSpec, build_scene, generate_scene
 from vgiga_sim.transform import Transform
@@ -58,10 +58,9 @@ def scene_command(args: argparse.Namespace) -> int:
         if args.seed < 0:
             raise ValueError(f"--seed must be >= 0, got {args.seed}")
         out = Path(args.out)
+        if (blocked := not_a_folder(out)) is not None:
+            raise ValueError(blocked)
         out.mkdir(parents=True, exist_ok=True)
-    except FileExistsError:
-        print(f"error: --out {args.out}: exists and is not a directory", file=sys.stderr)
-        return 2
     except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -34,5 +34,5 @@ def test_generate_refuses_a_file_as_its_output_folder(tmp_path, capsys):
     afile.write_text("x")
     assert main(["generate", "--scene", "pile", "--grasps", "4", "--workers", "1",
                  "--out", str(afile)]) == 2
-    assert "exists and is not a directory" in capsys.readouterr().err
+    assert f"{afile} is a file, not a folder" in capsys.readouterr().err
     assert afile.read_text() == "x"

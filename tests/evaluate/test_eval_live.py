@@ -155,7 +155,7 @@ def test_cli_errors_are_one_line_before_any_round(live_server, tmp_path):
         (["--server", "ftp://x:1"], 2, "unknown scheme 'ftp'"),
         (["--server", "http://127.0.0.1:1", "--retry-budget", "0.5"], 1, "error:"),
         (["--server", live_server.url, "--out", str(tmp_path / "afile")], 2,
-         "a file is in the way"),
+         "is a file, not a folder"),
         (["--server", live_server.url, "--merge", str(tmp_path / "nodir")], 2,
          "--merge: no summary.json"),
         (["--server", live_server.url, "--seeds", "-1"], 2, "seeds must be >= 0"),
@@ -169,7 +169,7 @@ def test_cli_errors_are_one_line_before_any_round(live_server, tmp_path):
     assert not (tmp_path / "o" / "rounds").exists()
     # `vgiga demo` checks the same before it starts a server
     for args, says in ((["--rounds", "0"], "rounds must be >= 1"),
-                       (["--out", str(tmp_path / "afile")], "a file is in the way")):
+                       (["--out", str(tmp_path / "afile")], "is a file, not a folder")):
         proc = subprocess.run([sys.executable, "-m", "vgiga.cli", "demo", *args],
                               capture_output=True, text=True, timeout=120)
         assert proc.returncode == 2 and says in proc.stderr, proc.stderr

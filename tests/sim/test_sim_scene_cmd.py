@@ -42,6 +42,6 @@ def test_sim_scene_command_reports_bad_input(tmp_path, capsys) -> None:
     assert "--seed must be >= 0, got -1" in capsys.readouterr().err
     (tmp_path / "a_file").write_text("x")
     assert main(["scene", "--out", str(tmp_path / "a_file")]) == 2
-    assert "exists and is not a directory" in capsys.readouterr().err
+    assert f"{tmp_path / 'a_file'} is a file, not a folder" in capsys.readouterr().err
     assert main(["scene", "--out", str(tmp_path / "a_file" / "below")]) == 2
-    assert "error:" in capsys.readouterr().err
+    assert f"{tmp_path / 'a_file'} is a file, not a folder" in capsys.readouterr().err
