@@ -8,6 +8,8 @@
 # Knobs (environment or a deploy/.env file), with their defaults:
 #   VGIGA_MODELS_DIR=../models  model repository on the host (models/<name>/<version>/)
 #   VGIGA_CONTROL_TOKEN=        token for POST /models/<name>/reload (empty: reload off)
+#   VGIGA_TORCH_THREADS=2       torch threads per replica: keep replicas x threads <= the
+#                               host's CPUs with --scale (0 = torch's default, all cores)
 #   VGIGA_EVAL_SCENE=pile  VGIGA_EVAL_ROUNDS=20  VGIGA_EVAL_SEED=0  (over gRPC, via the proxy)
 #   VGIGA_UID=1000  VGIGA_GID=1000  the user the containers run as: reads models/, writes
 #                                   the report (set them to $(id -u) and $(id -g))
@@ -28,6 +30,8 @@ services:
     command: ["vgiga", "serve", "--models", "/models", "--http-port", "8000", "--grpc-port", "50051"]
     environment:
       VGIGA_CONTROL_TOKEN: ${VGIGA_CONTROL_TOKEN:-}
+      # Each replica would otherwise take every host core, and N replicas fight over them.
+      VGIGA_TORCH_THREADS: ${VGIGA_TORCH_THREADS:-2}
       # Clients that connect to a replica directly re-resolve and rebalance at least this
       # often; behind Envoy every request is balanced anyway.
       VGIGA_GRPC_MAX_CONNECTION_AGE_S: "60"

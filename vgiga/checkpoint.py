@@ -275,14 +275,20 @@ def load_model_version(path: Path) -> ModelVersion:
         raise CheckpointError(f"{path / CONFIG}: not valid JSON ({exc})") from exc
     except (ConfigError, UnknownModelError) as exc:
         raise CheckpointError(f"{path / CONFIG}: {exc}") from exc
-    card: dict[str, Any] = {}
-    if (path / CARD_JSON).is_file():
-        try:
-            card = json.loads((path / CARD_JSON).read_text())
-        except json.JSONDecodeError as exc:
-            raise CheckpointError(f"{path / CARD_JSON}: not valid JSON ({exc})") from exc
+    # The card is part of a version (DESIGN: weights + config + card) and carries the
+    # weights' digest: without it a damaged weights file would load unchecked.
+    if not (path / CARD_JSON).is_file():
+        raise CheckpointError(f"{path}: missing {CARD_JSON} (the model card, with the sha256 "
+                              "of the weights; `vgiga export` writes it)")
+    try:
+        card = json.loads((path / CARD_JSON).read_text())
+    except json.JSONDecodeError as exc:
+        raise CheckpointError(f"{path / CARD_JSON}: not valid JSON ({exc})") from exc
+    if not isinstance(card, dict) or not isinstance(card.get("sha256"), str):
+        raise CheckpointError(f"{path / CARD_JSON}: has no sha256 of {WEIGHTS}, so the "
+                              "weights cannot be checked")
     digest = sha256_file(path / WEIGHTS)
-    if card.get("sha256") and card["sha256"] != digest:
+    if card["sha256"] != digest:
         raise CheckpointError(f"{path}: sha256 of {WEIGHTS} is {digest} but the model card "
                               f"says {card['sha256']} (file changed or corrupt)")
     try:

@@ -13,7 +13,7 @@ import logging
 import threading
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from typing import Any
 
 from vgiga_service.contract import DetectOutcome, DetectRequest, ModelRef
@@ -66,6 +66,13 @@ class Service:
                                       metrics=self.metrics)
         self.draining = False
         self.started = time.time()
+        # Told whenever readiness may have changed (a reload, SIGHUP, drain): the gRPC
+        # health service follows /readyz through it.
+        self.on_readiness: list[Callable[[bool], Awaitable[None]]] = []
+
+    async def readiness_changed(self) -> None:
+        for hook in self.on_readiness:
+            await hook(self.ready)
 
     def start(self) -> list[Change]:
         """Check the configuration, load every model version, start the workers."""
@@ -91,7 +98,7 @@ class Service:
                                "another replica", retry_after=1.0)
         entry = self.repository.resolve(req.model, req.version)
         self.metrics.queue_depth.set(self.engine.pending)
-        res = await self.engine.run(entry, req.volume, req.params, deadline)
+        res = await self.engine.run(entry, req.volume, req.params, deadline, request_id)
         timing = {"parse": parse_ms, "queue": res.queue_ms, "inference": res.inference_ms}
         for stage, ms in res.result.timing_ms.items():
             timing[f"model.{stage.removesuffix('_ms')}"] = ms
@@ -119,6 +126,7 @@ class Service:
         """Rescan one model off the event loop; rejected versions raise CHECKPOINT_REJECTED."""
         changes = await in_fresh_thread(self.repository.reload, name)
         self._record_changes(changes)
+        await self.readiness_changed()
         if not self.repository.loaded().get(name):
             return {"name": name, "versions": []}, changes
         return self.repository.describe_model(name), changes
@@ -145,5 +153,9 @@ def rejected_error(name: str, changes: list[Change]) -> ServiceError | None:
     if not bad:
         return None
     detail = "; ".join(f"version {c.version}: {c.reason}" for c in bad)
-    return ServiceError(ErrorKind.CHECKPOINT_REJECTED, f"model {name!r}: checkpoint rejected, "
-                        f"the serving versions are unchanged ({detail})", field="model")
+    applied = [f"version {c.version} {c.status}" for c in changes
+               if c.status in ("loaded", "reloaded", "removed")]
+    after = (f"the other changes were applied ({', '.join(applied)})" if applied
+             else "the serving versions are unchanged")
+    return ServiceError(ErrorKind.CHECKPOINT_REJECTED, f"model {name!r}: checkpoint rejected "
+                        f"({detail}); {after}", field="model")

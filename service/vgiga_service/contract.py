@@ -17,6 +17,7 @@ from __future__ import annotations
 import base64
 import binascii
 import io
+import json
 import math
 import re
 from collections.abc import Callable, Mapping
@@ -279,6 +280,11 @@ def grid_from_npy(data: bytes) -> np.ndarray:
         raise invalid("tsdf.dtype", f"must be float32, got {dtype.name}")
     if tuple(shape) != grid.SHAPE:
         raise invalid("tsdf.shape", f"must be {list(grid.SHAPE)}, got {list(shape)}")
+    left = len(data) - stream.tell()
+    if left != TSDF_NBYTES:
+        raise invalid("tsdf", f"the .npy file holds {left} bytes of data after its header; "
+                      f"a (40, 40, 40) float32 array is {TSDF_NBYTES} (a truncated file, or "
+                      "bytes after the array)")
     try:
         arr = np.load(io.BytesIO(data), allow_pickle=False)
     except ValueError as exc:
@@ -290,6 +296,35 @@ def grid_from_npy(data: bytes) -> np.ndarray:
     if arr.dtype.kind == "f" and arr.dtype.itemsize == 4:
         arr = arr.astype(np.float32, copy=False)
     return check_grid(arr)
+
+
+class _DuplicateKeyError(ValueError):
+    pass
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise _DuplicateKeyError(key)
+        out[key] = value
+    return out
+
+
+def parse_json(data: bytes, what: str = "the body") -> Any:
+    """`data` as JSON, or 422 naming `body`: text that is not JSON, JSON nested deeper
+    than the parser's stack (a 2 kB body of brackets used to be a 500), or an object
+    that names a key twice (parsers disagree on which one counts; this one would keep
+    the last without a word)."""
+    try:
+        return json.loads(data, object_pairs_hook=_unique_keys)
+    except _DuplicateKeyError as exc:
+        raise invalid("body", f"{what} names the key {exc.args[0]!r} twice in one "
+                      "object") from None
+    except RecursionError:
+        raise invalid("body", f"{what} is nested too deeply to be a request") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise invalid("body", f"{what} is not valid JSON ({exc})") from None
 
 
 def _check_shape_dtype(shape: Any, dtype: Any) -> None:

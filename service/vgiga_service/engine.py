@@ -39,6 +39,7 @@ class _Job:
     volume: TsdfVolume
     params: DetectParams
     deadline: float | None  # time.monotonic() after which the caller has given up
+    request_id: str = "-"  # for the server's log
     enqueued: float = field(default_factory=time.monotonic)
     future: concurrent.futures.Future = field(default_factory=concurrent.futures.Future)
 
@@ -110,9 +111,9 @@ class InferenceEngine:
     # --- the caller's side (event loop) ---------------------------------------------------
 
     def submit(self, entry: LoadedVersion, volume: TsdfVolume, params: DetectParams,
-               deadline: float | None) -> concurrent.futures.Future:
+               deadline: float | None, request_id: str = "-") -> concurrent.futures.Future:
         """Queue one request; raises UNAVAILABLE when the queue is full."""
-        job = _Job(entry, volume, params, deadline)
+        job = _Job(entry, volume, params, deadline, request_id)
         with self._cond:
             if self._stopping:
                 raise ServiceError(ErrorKind.UNAVAILABLE, "the server is shutting down; retry "
@@ -134,9 +135,9 @@ class InferenceEngine:
         self._queue.extend(live)
 
     async def run(self, entry: LoadedVersion, volume: TsdfVolume, params: DetectParams,
-                  deadline: float | None) -> EngineResult:
+                  deadline: float | None, request_id: str = "-") -> EngineResult:
         """Queue a request and await its result without blocking the event loop."""
-        fut = self.submit(entry, volume, params, deadline)
+        fut = self.submit(entry, volume, params, deadline, request_id)
         wrapped = asyncio.wrap_future(fut)
         if deadline is None:
             return await wrapped
@@ -280,7 +281,7 @@ class InferenceEngine:
 
     @staticmethod
     def _fail(job: _Job, exc: Exception) -> None:
-        log.error("inference failed for %s version %d", job.entry.name, job.entry.version,
-                  exc_info=exc)
+        log.error("inference failed for request %s (%s version %d)", job.request_id,
+                  job.entry.name, job.entry.version, exc_info=exc)
         job.future.set_exception(ServiceError(
             ErrorKind.INTERNAL, f"inference failed: {type(exc).__name__}: {exc}"))

@@ -47,6 +47,50 @@ def _deadline(context: grpc.aio.ServicerContext) -> float | None:
     return None if remaining is None else time.monotonic() + remaining
 
 
+class _Undecodable:
+    """What a request that is not a message of its method's type decodes to."""
+
+    def __init__(self, error: Exception) -> None:
+        self.error = error
+
+
+class _DecodeGuard(grpc.aio.ServerInterceptor):
+    """Bytes that are not a valid message of the method's request type get
+    INVALID_ARGUMENT naming `request`, as a bad JSON body gets 422 on REST, and are
+    counted; without this gRPC answers UNKNOWN and logs a traceback."""
+
+    def __init__(self, service: Service) -> None:
+        self.service = service
+
+    async def intercept_service(
+        self, continuation: Callable[[grpc.HandlerCallDetails], Awaitable[grpc.RpcMethodHandler]],
+        details: grpc.HandlerCallDetails,
+    ) -> grpc.RpcMethodHandler:
+        handler = await continuation(details)
+        if handler is None or handler.unary_unary is None or handler.request_deserializer is None:
+            return handler
+        decode, behaviour, route = handler.request_deserializer, handler.unary_unary, details.method
+
+        def safe_decode(data: bytes) -> Any:
+            try:
+                return decode(data)
+            except Exception as exc:  # protobuf's DecodeError, or what a message raises
+                return _Undecodable(exc)
+
+        async def checked(request: Any, context: grpc.aio.ServicerContext) -> Any:
+            if isinstance(request, _Undecodable):
+                err = invalid("request", f"not a valid protobuf message for {route} "
+                              f"({type(request.error).__name__}: {request.error})")
+                self.service.metrics.count("grpc", route, err.kind.grpc_code.name, "", "")
+                await context.abort(err.kind.grpc_code, err.message,
+                                    trailing_metadata=err.grpc_trailers())
+            return await behaviour(request, context)
+
+        return grpc.unary_unary_rpc_method_handler(
+            checked, request_deserializer=safe_decode,
+            response_serializer=handler.response_serializer)
+
+
 class _Guarded:
     """Turns ServiceError (and anything unexpected) into a gRPC status, and counts calls."""
 
@@ -55,8 +99,12 @@ class _Guarded:
         self.prefix = prefix
 
     async def guard(self, name: str, context: grpc.aio.ServicerContext,
-                    call: Callable[[], Awaitable[tuple[Any, ModelRef | None]]]) -> Any:
-        """Run `call`, which returns (reply, the model version that made it or None)."""
+                    call: Callable[[], Awaitable[tuple[Any, ModelRef | None]]],
+                    request_id: list[str] | None = None) -> Any:
+        """Run `call`, which returns (reply, the model version that made it or None).
+
+        `request_id`: where `call` puts the request's id once it has one; an error answer
+        then carries it as `x-request-id` trailing metadata (REST: the header)."""
         route = f"/{self.prefix}/{name}"
         self.service.metrics.in_flight.inc()
         status, model = grpc.StatusCode.OK, None
@@ -65,13 +113,17 @@ class _Guarded:
             return reply
         except ServiceError as err:
             status = err.kind.grpc_code
-            await context.abort(status, err.message, trailing_metadata=err.grpc_trailers())
+            rid = tuple(("x-request-id", r) for r in (request_id or [])[:1])
+            await context.abort(status, err.message,
+                                trailing_metadata=err.grpc_trailers() + rid)
         except Exception as exc:
             if isinstance(exc, grpc.aio.AbortError):
                 raise
-            log.exception("%s failed", route)
+            rid = tuple(("x-request-id", r) for r in (request_id or [])[:1])
+            log.exception("%s failed (request %s)", route, rid[0][1] if rid else "-")
             status = grpc.StatusCode.INTERNAL
-            await context.abort(status, f"internal error: {type(exc).__name__}")
+            await context.abort(status, f"internal error: {type(exc).__name__}",
+                                trailing_metadata=rid)
         finally:
             self.service.metrics.in_flight.dec()
             self.service.metrics.count("grpc", route, status.name,
@@ -84,16 +136,19 @@ class GraspDetectionServicer(vgiga_pb2_grpc.GraspDetectionServicer, _Guarded):
 
     async def Detect(self, request: vgiga_pb2.DetectRequest,  # noqa: N802
                      context: grpc.aio.ServicerContext) -> vgiga_pb2.DetectResponse:
+        ids: list[str] = []
+
         async def call() -> Any:
             t0 = time.perf_counter()
             rid = check_request_id(_metadata(context, "x-request-id"), new_request_id)
+            ids.append(rid)
             req = request_from_proto(request)
             out = await self.service.detect(req, rid, deadline=_deadline(context),
                                             parse_ms=(time.perf_counter() - t0) * 1000.0,
                                             t_start=t0)
             return outcome_to_proto(out), out.model
 
-        return await self.guard("Detect", context, call)
+        return await self.guard("Detect", context, call, ids)
 
     async def ListModels(self, request: vgiga_pb2.ListModelsRequest,  # noqa: N802
                          context: grpc.aio.ServicerContext) -> vgiga_pb2.ListModelsResponse:
@@ -191,10 +246,13 @@ class InferenceServicer(oip_pb2_grpc.GRPCInferenceServiceServicer, _Guarded):
 
     async def ModelInfer(self, request: oip_pb2.ModelInferRequest,  # noqa: N802
                          context: grpc.aio.ServicerContext) -> oip_pb2.ModelInferResponse:
+        ids: list[str] = []
+
         async def call() -> Any:
             t0 = time.perf_counter()
             rid = check_request_id(request.id or _metadata(context, "x-request-id"),
                                    new_request_id)
+            ids.append(rid)
             raw = list(request.raw_input_contents)
             if raw and len(raw) != len(request.inputs):
                 raise invalid("raw_input_contents", f"has {len(raw)} entries for "
@@ -202,6 +260,9 @@ class InferenceServicer(oip_pb2_grpc.GRPCInferenceServiceServicer, _Guarded):
             tensors = []
             for i, t in enumerate(request.inputs):
                 shape = list(t.shape)
+                if raw and t.contents.ByteSize():
+                    raise invalid(f"inputs[{t.name}].contents", "must stay empty when "
+                                  "raw_input_contents carries the inputs")
                 if raw:
                     tensors.append(oip.tensor_from_bytes(t.name, t.datatype, shape, raw[i]))
                 else:
@@ -226,7 +287,7 @@ class InferenceServicer(oip_pb2_grpc.GRPCInferenceServiceServicer, _Guarded):
                 resp.raw_output_contents.append(t.array.tobytes())
             return resp, out.model
 
-        return await self.guard("ModelInfer", context, call)
+        return await self.guard("ModelInfer", context, call, ids)
 
 
 
@@ -235,7 +296,7 @@ async def build_grpc_server(service: Service, host: str, port: int) -> tuple[grp
     """A started gRPC server on host:port (0 = any free port); returns it and its port."""
     s = service.settings
     age_ms = int(s.grpc_max_connection_age_s * 1000)
-    server = grpc.aio.server(options=[
+    server = grpc.aio.server(interceptors=[_DecodeGuard(service)], options=[
         ("grpc.max_receive_message_length", s.max_body_bytes),
         ("grpc.max_send_message_length", 64 * 1024 * 1024),
         # Long-lived HTTP/2 connections pin a client to one replica; ageing them out lets

@@ -36,6 +36,7 @@ from vgiga_service.contract import (
     check_grid,
     grid_from_bytes,
     parse_fields,
+    parse_json,
     parse_version,
 )
 from vgiga_service.errors import invalid
@@ -94,18 +95,29 @@ def tensor_from_list(name: str, datatype: str, shape: list[int], data: Any) -> O
 def request_from_tensors(tensors: list[OipTensor], parameters: Mapping[str, Any],
                          model: str, version: str | None) -> DetectRequest:
     """Map OIP inputs and parameters onto the detect contract."""
-    raw: dict[str, Any] = {}
+    typed: dict[str, Any] = {}
+    text: dict[str, Any] = {}
     for key, value in parameters.items():
         if key in PROTOCOL_PARAMETERS:
             continue
         if key in ("model", "version"):
             raise invalid(f"parameters.{key}", "the model and version go in the URL / "
                           "model_name and model_version")
-        raw[key] = value
-    raw["model"] = model
+        if key == "origin":
+            raise invalid("parameters.origin", "the origin is an input tensor ('origin', "
+                          "FP32 or FP64 [3]), not a parameter")
+        # A string parameter reads as a query value would ("5", "true"), for clients that
+        # send every parameter as a string; any other value must have the field's type.
+        (text if isinstance(value, str) else typed)[key] = value
+    typed["model"] = model
+    fields = parse_fields(typed, from_text=False, where="parameters.")
+    fields.update(parse_fields(text, from_text=True, where="parameters."))
     if version:
-        raw["version"] = parse_version(version)
-    fields = parse_fields(raw, from_text=True, where="parameters.")
+        fields["version"] = parse_version(version)
+    names = [t.name for t in tensors]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise invalid(f"inputs[{twice[0]}]", "given twice; give each input once")
     by_name = {t.name: t for t in tensors}
     unknown = set(by_name) - {"tsdf", "origin"}
     if unknown:
@@ -128,26 +140,34 @@ def request_from_tensors(tensors: list[OipTensor], parameters: Mapping[str, Any]
     return build_request(values, fields)
 
 
-def _json_param(v: Any) -> Any:
-    """Query-string style values so parse_fields applies the same coercions to both."""
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    return str(v) if isinstance(v, int | float) else v
-
-
 def params_from_json(params: Any) -> dict[str, Any]:
+    """The REST inference header's request `parameters`, checked for type where the
+    protocol's own parameters are concerned (`binary_data_output`: true or false)."""
     if params is None:
         return {}
     if not isinstance(params, dict):
         raise invalid("parameters", "must be a JSON object")
-    return {k: _json_param(v) for k, v in params.items()}
+    if "binary_data_output" in params:
+        params = {**params, "binary_data_output": _flag(params["binary_data_output"],
+                                                        "parameters.binary_data_output")}
+    return dict(params)
+
+
+def _flag(value: Any, where: str) -> bool:
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, str) and value.strip().lower() in ("true", "false"):
+        return value.strip().lower() == "true"
+    raise invalid(where, f"must be true or false, got {value!r}")
 
 
 def params_from_proto(params: Mapping[str, oip_pb2.InferParameter]) -> dict[str, Any]:
+    """gRPC request parameters as Python values (an InferParameter with no value set
+    counts as absent: the field's default)."""
     out = {}
     for k, p in params.items():
         which = p.WhichOneof("parameter_choice")
-        out[k] = None if which is None else _json_param(getattr(p, which))
+        out[k] = None if which is None else getattr(p, which)
     return out
 
 
@@ -212,10 +232,7 @@ def parse_rest_body(body: bytes, header_length: str | None) -> tuple[dict, list[
         head, binary = body[:int(header_length)], body[int(header_length):]
     else:
         head, binary = body, b""
-    try:
-        doc = json.loads(head)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise invalid("body", f"the inference header is not valid JSON ({exc})") from None
+    doc = parse_json(head, "the inference header")
     if not isinstance(doc, dict):
         raise invalid("body", "the inference header must be a JSON object")
     if doc.get("id") is not None and not isinstance(doc["id"], str):
@@ -280,7 +297,7 @@ def rest_response(out: DetectOutcome, doc: dict, params: Mapping[str, Any]
     request parameter `binary_data_output` does (the binary tensor extension's rule)."""
     requested = doc.get("outputs") or []
     outputs = select_outputs(output_tensors(out), [o["name"] for o in requested])
-    default = params.get("binary_data_output") == "true"
+    default = params.get("binary_data_output") is True
     per_output = {o["name"]: bool(o["parameters"]["binary_data"]) for o in requested
                   if "binary_data" in (o.get("parameters") or {})}
     head: dict[str, Any] = {"model_name": out.model.name, "model_version": str(out.model.version),

@@ -134,16 +134,31 @@ class ModelRepository:
         return names[0] if len(names) == 1 else None
 
     def check_default(self) -> None:
-        """Refuse a configuration whose default model cannot be chosen or found."""
+        """Refuse a configuration whose default model cannot be chosen. A default that is
+        not in the repository (yet) is not refused: the server runs not ready until it is
+        there and loaded (a volume filled after the pods start), see `not_ready_reason`."""
         names = self.model_names()
         default = self.default_model
         if default is None and len(names) > 1:
             raise ValueError(f"the repository {self.root} holds several models ({', '.join(names)})"
                              "; choose one with --default-model / VGIGA_DEFAULT_MODEL or a "
                              f"'{DEFAULT_FILE}' file")
-        if default is not None and names and default not in names:
-            raise ValueError(f"default model {default!r} is not in the repository {self.root} "
-                             f"(found: {', '.join(names)})")
+
+    def not_ready_reason(self) -> str | None:
+        """Why `ready` is false, in words for /readyz and the log; None when ready."""
+        if self.ready:
+            return None
+        default = self.default_model
+        names = self.model_names()
+        if default is None:
+            return (f"no model in the repository {self.root}" if not names else
+                    "several models and no default (--default-model / VGIGA_DEFAULT_MODEL or "
+                    f"a '{DEFAULT_FILE}' file)")
+        if default not in names:
+            return (f"the default model {default!r} is not in the repository {self.root} "
+                    f"(found: {', '.join(names) or 'none'})")
+        return (f"the default model {default!r} has no verified version loaded (each was "
+                "rejected: see the log, or reload it for the reasons)")
 
     # --- loading ------------------------------------------------------------------------
 
@@ -204,10 +219,14 @@ class ModelRepository:
 
     def _load(self, name: str, version: int, path: Path, fp: tuple) -> LoadedVersion:
         model = self._loader(path)
-        if model.name != name or int(model.version) != version:
+        # A version copied in from another model would change what `name` answers (the
+        # width field, the grasps) under clients that never asked for another model.
+        exported_as = (getattr(model, "card", None) or {}).get("name", name)
+        if exported_as != name:
             raise self._checkpoint_error(
-                f"checkpoint says it is {model.name!r} version {model.version}, but it lies in "
-                f"{name}/{version}")
+                f"its model card says it is a version of model {exported_as!r}, but it lies "
+                f"in {name}/{version}; export it for this model (vgiga export RUN --repo "
+                f"MODELS --name {name} --version {version})")
         model.verify()
         # A file replaced while we were loading would make what we hold differ from disk.
         if _fingerprint(path) != fp:

@@ -25,6 +25,7 @@ from vgiga_service.contract import (
     TSDF_NBYTES,
     check_request_id,
     outcome_to_json,
+    parse_json,
     parse_version,
     request_from_json,
     request_from_raw,
@@ -157,11 +158,15 @@ def create_app(service: Service) -> FastAPI:
         headers = {}
         if err.retry_after is not None:
             headers["Retry-After"] = str(max(1, math.ceil(err.retry_after)))
+        rid = getattr(request.state, "request_id", None)
+        if rid is None:  # refused before the route read it, or a route without ids
+            try:
+                rid = check_request_id(request.headers.get("x-request-id"), new_request_id)
+            except ServiceError:
+                rid = new_request_id()
+        headers["X-Request-Id"] = rid
         if request.url.path.startswith("/v2"):
             return _json_response({"error": err.message}, err.kind.http_status, headers)
-        rid = getattr(request.state, "request_id", None)
-        if rid is not None:
-            headers["X-Request-Id"] = rid
         return _json_response({"error": err.to_json(), "request_id": rid},
                               err.kind.http_status, headers)
 
@@ -212,11 +217,7 @@ def create_app(service: Service) -> FastAPI:
                 name = next(iter(request.query_params))
                 raise invalid(name, "query parameters go with raw bodies; put fields in the "
                               "JSON body")
-            try:
-                parsed = json.loads(body)
-            except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-                raise invalid("body", f"not valid JSON ({exc})") from None
-            req = request_from_json(parsed)
+            req = request_from_json(parse_json(body))
         elif media in RAW_TYPES:
             for key in request.query_params:
                 if len(request.query_params.getlist(key)) > 1:
@@ -265,7 +266,8 @@ def create_app(service: Service) -> FastAPI:
         if service.ready:
             return _json_response({"status": "ready",
                                    "default_model": service.repository.default_model})
-        reason = "draining" if service.draining else "no verified default model loaded"
+        reason = ("draining" if service.draining
+                  else service.repository.not_ready_reason() or "not ready")
         return _json_response({"status": "not ready", "reason": reason}, 503)
 
     @app.get("/metrics", summary="Prometheus metrics")
@@ -323,12 +325,16 @@ def _add_oip_routes(app: FastAPI, service: Service, limit: int) -> None:
 
     async def infer(request: Request, name: str, version: str | None) -> Response:
         t0 = time.perf_counter()
+        # The header's id (or a new one) until the body is read, so that an answer to a
+        # body that cannot be read carries an id too; the inference header's `id` wins.
+        rid = check_request_id(request.headers.get("x-request-id"), new_request_id)
+        request.state.request_id = rid
         deadline = parse_timeout(request.headers.get("x-timeout-ms"))
         body = await read_body(request, limit)
         doc, tensors = oip.parse_rest_body(body, request.headers.get(OIP_HEADER_LENGTH))
-        rid = check_request_id(doc.get("id") or request.headers.get("x-request-id"),
-                               new_request_id)
-        request.state.request_id = rid
+        if doc.get("id"):
+            rid = check_request_id(doc["id"], new_request_id)
+            request.state.request_id = rid
         params = oip.params_from_json(doc.get("parameters"))
         req = oip.request_from_tensors(tensors, params, name, version)
         out = await service.detect(req, rid, deadline=deadline,
@@ -336,9 +342,11 @@ def _add_oip_routes(app: FastAPI, service: Service, limit: int) -> None:
         request.state.model = out.model
         content, head_len = oip.rest_response(out, doc, params)
         if head_len is None:
-            return Response(content, media_type="application/json")
+            return Response(content, media_type="application/json",
+                            headers={"X-Request-Id": rid})
         return Response(content, media_type="application/octet-stream",
-                        headers={"Inference-Header-Content-Length": str(head_len)})
+                        headers={"Inference-Header-Content-Length": str(head_len),
+                                 "X-Request-Id": rid})
 
     @app.post("/v2/models/{name}/infer", tags=["OIP v2"])
     async def infer_latest(name: str, request: Request) -> Response:

@@ -17,6 +17,7 @@ import logging
 import signal
 import socket
 import sys
+import time
 from collections.abc import Iterator
 
 import uvicorn
@@ -82,8 +83,8 @@ async def serve(settings: Settings) -> int:
     for c in changes:
         log.info("model %s version %d: %s %s", c.name, c.version, c.status, c.reason)
     if not service.ready:
-        log.warning("no verified default model is loaded: /readyz answers 503 until a reload "
-                    "succeeds")
+        log.warning("not ready: %s; /readyz answers 503 until a reload or SIGHUP loads it",
+                    service.repository.not_ready_reason())
 
     http = _HttpServer(uvicorn.Config(
         create_app(service), host=settings.host, port=settings.http_port,
@@ -109,7 +110,8 @@ async def serve(settings: Settings) -> int:
             http.should_exit = True
             await http_task
             return 1
-        await set_health(health, service.ready)
+        service.on_readiness.append(lambda ready: set_health(health, ready))
+        await service.readiness_changed()
 
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
@@ -119,8 +121,7 @@ async def serve(settings: Settings) -> int:
         for c in await in_fresh_thread(service.reload_all):
             if c.status != "unchanged":
                 log.info("model %s version %d: %s %s", c.name, c.version, c.status, c.reason)
-        if grpc_server is not None:
-            await set_health(health, service.ready)
+        await service.readiness_changed()
 
     loop.add_signal_handler(signal.SIGTERM, stop.set)
     loop.add_signal_handler(signal.SIGINT, stop.set)
@@ -131,13 +132,17 @@ async def serve(settings: Settings) -> int:
 
     await stop.wait()
     log.info("draining: finishing requests in flight (at most %.0f s)", settings.drain_timeout_s)
+    end = time.monotonic() + settings.drain_timeout_s
     service.draining = True
-    if grpc_server is not None:
-        await set_health(health, False)
-        await grpc_server.stop(grace=settings.drain_timeout_s)
+    await service.readiness_changed()
+    # Both listeners close now and their requests in flight get the same drain budget,
+    # side by side: a pod's terminationGracePeriodSeconds must cover one budget, not three.
     http.should_exit = True
-    await http_task
-    await asyncio.to_thread(service.engine.stop, settings.drain_timeout_s)
+    if grpc_server is not None:
+        await asyncio.gather(http_task, grpc_server.stop(grace=settings.drain_timeout_s))
+    else:
+        await http_task
+    await asyncio.to_thread(service.engine.stop, max(1.0, end - time.monotonic()))
     log.info("stopped")
     return 0
 

@@ -352,16 +352,9 @@ def run_ray(address: str, config: GenerateConfig, workers: int, todo: list[int],
     """Spread scenes over `workers` Ray actors of the cluster at `address` ('local'
     starts a private local instance). Ray restarts a dead actor and retries its task
     (max_restarts / max_task_retries); a scene that still fails is reported."""
-    try:
-        import ray
-    except ModuleNotFoundError as exc:
-        raise DatasetError("--ray needs the [ray] extra: pip install 'vgiga[ray]'") from exc
-    started = not ray.is_initialized()
-    if started:
-        if address == "local":
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-        else:
-            ray.init(address=address, log_to_driver=False)
+    from vgiga_sim.cluster import start_ray
+
+    ray, started = start_ray(address, workers, DatasetError)
     try:
         actor = ray.remote(num_cpus=1, max_restarts=MAX_RETRIES,
                            max_task_retries=MAX_RETRIES)(_RaySceneWorker)

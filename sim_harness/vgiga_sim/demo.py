@@ -101,6 +101,7 @@ def run_demo(models_dir: Path, out: Path, scenes: list[str], rounds: int, seeds:
     """Serve `models_dir`, evaluate its default model on each scene kind; returns
     {scene kind: summary} (the summary of `run_evaluation`)."""
     from vgiga_sim.evaluate import EvalConfig, format_summary, run_evaluation
+    from vgiga_sim.files import atomic_write
 
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
@@ -128,7 +129,7 @@ def run_demo(models_dir: Path, out: Path, scenes: list[str], rounds: int, seeds:
             print(format_summary(results[kind]), flush=True)
     finally:
         server.stop()
-    (out / "demo_summary.json").write_text(json.dumps(results, indent=2))
+    atomic_write(out / "demo_summary.json", json.dumps(results, indent=2))
     print(f"[demo] done in {time.monotonic() - t0:.0f} s", flush=True)
     for kind in scenes:
         print(f"[demo] {kind}: report {out / kind / 'report.md'}, "

@@ -41,6 +41,7 @@ from vgiga_sim.evaluate import (
     ModelRef,
     RunSettings,
     atomic_write,
+    check_options,
     check_scenes,
     derive_seed,
     resolve_models,
@@ -238,6 +239,8 @@ def run_diversity(config: DiversityConfig | dict[str, Any]) -> dict[str, Any]:
     temps = [cfg.temperature, *[t for t in cfg.temperatures if t != cfg.temperature]]
     options = {k: getattr(cfg, k) for k in ("num_samples", "min_quality")
                if getattr(cfg, k) is not None}
+    check_options(cfg, models, [{**options, "max_grasps": cfg.max_grasps,
+                                 **({} if t is None else {"temperature": t})} for t in temps])
     intr, side = camera.CameraIntrinsic(), camera.eval_side_view()
     per_scene: dict[str, dict[Any, list[dict[str, Any]]]] = {m.label: {} for m in models}
     scenes, gt_total = [], 0

@@ -516,17 +516,10 @@ class _RayRoundWorker:
 def _ray_results(cfg: EvalConfig, tasks: list[Task]) -> Iterator[dict[str, Any]]:
     """Results from `cfg.workers` Ray actors on the cluster at `cfg.ray_address` ("local"
     starts a private instance). Every actor must reach `cfg.server`."""
-    try:
-        import ray
-        from ray.util import ActorPool
-    except ModuleNotFoundError as exc:
-        raise EvaluationError("--ray needs the [ray] extra: pip install 'vgiga[ray]'") from exc
-    started = not ray.is_initialized()
-    if started:
-        if cfg.ray_address == "local":
-            ray.init(num_cpus=cfg.workers, include_dashboard=False, log_to_driver=False)
-        else:
-            ray.init(address=cfg.ray_address, log_to_driver=False)
+    from vgiga_sim.cluster import start_ray
+
+    ray, started = start_ray(cfg.ray_address, cfg.workers, EvaluationError)
+    from ray.util import ActorPool
     actors: list[Any] = []
     try:
         actor = ray.remote(num_cpus=1)(_RayRoundWorker)
@@ -615,6 +608,27 @@ def resolve_models(cfg: RunSettings) -> list[ModelRef]:
     return refs
 
 
+def check_options(cfg: RunSettings, models: list[ModelRef],
+                  option_sets: Sequence[dict[str, Any]]) -> None:
+    """Ask the server, once per model and set of detect options, whether it takes them,
+    on an empty grid (nothing observed: no grasp centres, so no work), so that a value it
+    refuses (num_samples over its range, say) is one clear error before any scene is built
+    or simulated, not a failure after minutes of ground truth or rounds."""
+    empty = np.zeros((40, 40, 40), np.float32)
+    with Client(cfg.server, transport=cfg.transport, timeout=cfg.request_timeout_s) as client:
+        for model in models:
+            for options in option_sets:
+                try:
+                    retry_call(lambda m=model, o=options: client.detect(
+                        empty, model=m.name, version=m.version, seed=0, **{"max_grasps": 1, **o}),
+                        initial_s=cfg.retry_initial_s, max_s=cfg.retry_max_s,
+                        budget_s=cfg.retry_budget_s, retryable=RETRYABLE)
+                except errors.InvalidRequest as exc:
+                    given = ", ".join(f"{k} {v}" for k, v in options.items())
+                    raise EvaluationError(f"the server refuses the detect options ({given}) "
+                                          f"for {model.label}: {exc}") from None
+
+
 def _check_resume(cfg: EvalConfig, out: Path) -> None:
     path = out / "config.json"
     if not path.exists():
@@ -701,6 +715,9 @@ def run_evaluation(config: EvalConfig | dict[str, Any], merge: Sequence[Path] = 
     _check_resume(cfg, out)
     check_scenes(cfg)
     models = resolve_models(cfg)
+    check_options(cfg, models, [{k: getattr(cfg, k) for k in (
+        "num_samples", "max_grasps", "min_quality", "temperature")
+        if getattr(cfg, k) is not None}])
     atomic_write(out / "config.json", json.dumps(cfg.to_dict(), indent=2))
 
     figure_seed, figure_round = cfg.seeds[0], 0

@@ -65,18 +65,25 @@ def test_save_load_gives_identical_outputs(name, tmp_path):
 def test_missing_files(random_version, tmp_path):
     with pytest.raises(CheckpointError, match="not a directory"):
         load_model_version(tmp_path / "nope")
-    for fname in ("model.safetensors", "config.json"):
+    for fname in ("model.safetensors", "config.json", "model_card.json"):
         d = _copy(random_version, tmp_path / fname)
         (d / fname).unlink()
         with pytest.raises(CheckpointError, match=f"missing {fname}"):
             load_model_version(d)
+    # a card without the digest: a damaged weights file would load unchecked
+    d = _copy(random_version, tmp_path / "nodigest")
+    card = json.loads((d / "model_card.json").read_text())
+    del card["sha256"]
+    (d / "model_card.json").write_text(json.dumps(card))
+    with pytest.raises(CheckpointError, match="has no sha256"):
+        load_model_version(d)
 
 
 def test_corrupt_safetensors(random_version, tmp_path):
     d = _copy(random_version, tmp_path)
     raw = (d / "model.safetensors").read_bytes()
     (d / "model.safetensors").write_bytes(raw[: len(raw) // 2])
-    (d / "model_card.json").unlink()  # no digest to compare: the parser must catch it
+    _set_digest(d)  # a card that matches: the parser itself must catch it
     with pytest.raises(CheckpointError, match="not a readable safetensors"):
         load_model_version(d)
 
@@ -95,6 +102,10 @@ def _rewrite_weights(d: Path, change) -> None:
     t = load_file(str(d / "model.safetensors"))
     change(t)
     save_file(t, str(d / "model.safetensors"))
+    _set_digest(d)
+
+
+def _set_digest(d: Path) -> None:
     card = json.loads((d / "model_card.json").read_text())
     card["sha256"] = sha256_file(d / "model.safetensors")
     (d / "model_card.json").write_text(json.dumps(card))

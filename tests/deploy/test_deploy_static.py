@@ -116,6 +116,7 @@ def test_compose_server_command_env_and_ports(compose: dict[str, Any]) -> None:
 
     settings = Settings.from_env({k: v or "" for k, v in server["environment"].items()})
     assert settings.control_token is None  # empty by default: reload is off until set
+    assert settings.torch_threads == 2  # as in k8s: replicas must not each take all cores
     grace = float(server["stop_grace_period"].rstrip("s"))
     assert grace > settings.drain_timeout_s, "SIGKILL would cut the drain short"
     hc = server["healthcheck"]["test"]
@@ -125,9 +126,11 @@ def test_compose_server_command_env_and_ports(compose: dict[str, Any]) -> None:
 
 def test_compose_token_and_eval_knobs_interpolate() -> None:
     cfg = compose_config({"VGIGA_CONTROL_TOKEN": "s3cret", "VGIGA_EVAL_SCENE": "packed",
+                          "VGIGA_TORCH_THREADS": "4",
                           "VGIGA_EVAL_ROUNDS": "3", "VGIGA_EVAL_SEED": "4",
                           "VGIGA_UID": "1234", "VGIGA_HTTP_PUBLISH": "127.0.0.1:18000"})
     assert cfg["services"]["server"]["environment"]["VGIGA_CONTROL_TOKEN"] == "s3cret"
+    assert cfg["services"]["server"]["environment"]["VGIGA_TORCH_THREADS"] == "4"
     ev = cfg["services"]["evaluate"]
     cmd = ev["command"]
     assert cmd[cmd.index("--scene") + 1] == "packed"

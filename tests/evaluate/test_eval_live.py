@@ -149,6 +149,27 @@ def test_unknown_model_and_changed_protocol_are_refused(live_server, tmp_path):
         evaluate.run_evaluation(eval_config(live_server.url, out))
 
 
+def test_options_the_server_refuses_stop_the_run_before_any_scene(live_server, tmp_path):
+    """The server is the judge of detect options; asked first, it saves minutes of
+    ground truth (diversity) or a failed first round (evaluate)."""
+    t0 = time.monotonic()
+    cfg = {"server": live_server.url, "out": str(tmp_path / "d"), "models": ["vgiga", "giga"],
+           "scenes": 1, "gt_points": 6, "num_samples": 1000, "progress": False}
+    with pytest.raises(evaluate.EvaluationError,
+                       match=r"refuses the detect options \(num_samples 1000, max_grasps 64.*"
+                             r"for vgiga: num_samples: .*1000"):
+        diversity.run_diversity(cfg)
+    with pytest.raises(evaluate.EvaluationError, match=r"temperature 9\.0\) for vgiga: "
+                                                        r"temperature: "):
+        diversity.run_diversity(dict(cfg, num_samples=None, temperatures=[0.0, 9.0]))
+    assert not list((tmp_path / "d").glob("gt/*"))
+    with pytest.raises(evaluate.EvaluationError, match="for giga: max_grasps: "):
+        evaluate.run_evaluation(eval_config(live_server.url, tmp_path / "e", models=["giga"],
+                                            max_grasps=5000))
+    assert not (tmp_path / "e" / "config.json").exists()
+    assert time.monotonic() - t0 < 60
+
+
 def test_cli_errors_are_one_line_before_any_round(live_server, tmp_path):
     (tmp_path / "afile").write_text("x")
     cases = [

@@ -1,5 +1,6 @@
 """The client side: importing the SDK pulls in no torch; `vgiga detect` / `vgiga models`
-print what the server answered; the curl and Node examples work against a live server."""
+print what the server answered; the curl, Node and C++ examples work against a live
+server."""
 
 from __future__ import annotations
 
@@ -123,6 +124,35 @@ def test_node_example(server: Server, npy: Path, expected: list[Grasp]) -> None:
     r = _run(node, str(EXAMPLES / "detect.js"), "--server", server.url, "--max-grasps", "0",
              str(npy))
     assert r.returncode == 1 and "max_grasps" in r.stderr
+
+
+def test_cpp_example(server: Server, npy: Path, tsdf: np.ndarray, expected: list[Grasp],
+                     tmp_path: Path) -> None:
+    """The C++ example builds warning-free and gets the SDK's grasps from a .npy or a raw
+    grid file; an error answer is its exit 1 with the server's message."""
+    cxx = shutil.which("g++") or shutil.which("clang++")
+    if cxx is None:
+        pytest.skip("no C++ compiler")
+    exe = tmp_path / "detect"
+    build = _run(cxx, "-std=c++17", "-O1", "-Wall", "-Wextra", "-Werror", "-o", str(exe),
+                 str(EXAMPLES / "detect.cpp"))
+    assert build.returncode == 0, build.stderr
+    raw = tmp_path / "tsdf.f32"
+    raw.write_bytes(tsdf.astype("<f4").tobytes())
+    query = "&".join(f"{k}={v}" for k, v in FAST.items())
+    for grid in (npy, raw):
+        r = _run(str(exe), "--server", server.url, "--query", query, "--request-id", "cpp-1",
+                 "--timeout-ms", "60000", str(grid))
+        assert r.returncode == 0, r.stderr
+        body = json.loads(r.stdout)
+        assert body["request_id"] == "cpp-1"
+        assert [(g["pose"]["position"]["x"], g["quality"]) for g in body["grasps"]] == \
+            [(g.position.x, g.quality) for g in expected]
+    r = _run(str(exe), "--server", server.url, "--query", "max_grasps=0", str(npy))
+    assert r.returncode == 1 and "max_grasps" in r.stderr, r.stderr
+    raw.write_bytes(b"x" * 100)
+    r = _run(str(exe), "--server", server.url, str(raw))
+    assert r.returncode == 1 and "100 bytes of grid, expected 256000" in r.stderr
 
 
 def test_typed_results(server: Server, tsdf: np.ndarray) -> None:

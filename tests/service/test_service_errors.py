@@ -236,6 +236,11 @@ def test_sdk_raises_the_same_exceptions_on_both_transports(server: Server,
     ({"json": [1, 2]}, 422, "body"),
     ({"json": {}, "headers": {"X-Timeout-Ms": "soon"}}, 422, "X-Timeout-Ms"),
     ({"json": {}, "headers": {"X-Request-Id": "bad id with spaces"}}, 422, "x-request-id"),
+    # 2 kB of brackets used to overflow the parser's stack: a 500
+    ({"content": b'{"tsdf":' + b"[" * 5000 + b"]" * 5000 + b"}",
+      "headers": {"Content-Type": "application/json"}}, 422, "body"),
+    ({"content": b'{"max_grasps": 1, "max_grasps": 900}',
+      "headers": {"Content-Type": "application/json"}}, 422, "body"),
 ])
 def test_rest_only_rows(kw: dict, status: int, blamed: str, server: Server) -> None:
     code, body, _ = rest_error(server, **kw)
@@ -254,8 +259,9 @@ def _npy(shape: tuple, descr: str, data: bytes) -> bytes:
     # a header that declares 8 * 10^18 bytes: refused from the header, nothing allocated
     (_npy((10**6, 10**6, 10**6), "<f4", bytes(1000)), "tsdf.shape", "got [1000000,"),
     (_npy((40, 40, 40), "<f8", bytes(1000)), "tsdf.dtype", "float64"),
-    (_npy((40, 40, 40), "<f4", bytes(100)), "tsdf", "not a readable"),
+    (_npy((40, 40, 40), "<f4", bytes(100)), "tsdf", "holds 100 bytes of data"),
     (b"PK\x03\x04" + bytes(100), "tsdf", "archive"),
+    (_npy((40, 40, 40), "<f4", bytes(256000) + b"JUNK"), "tsdf", "256004 bytes of data"),
 ])
 def test_npy_header_is_checked_before_the_data(server: Server, body: bytes, blamed: str,
                                                words: str) -> None:
@@ -270,6 +276,41 @@ def test_error_answers_echo_the_request_id(server: Server) -> None:
                                      headers={"X-Request-Id": "cell-7:try-2"})
     assert code == 422 and body["request_id"] == "cell-7:try-2"
     assert headers["x-request-id"] == "cell-7:try-2"
+
+
+def test_every_transport_returns_the_request_id_with_an_error(server: Server,
+                                                              channel: grpc.Channel,
+                                                              tsdf: np.ndarray) -> None:
+    """A robot's log line can be matched to the server's for a refused request too."""
+    url = f"{server.url}/v2/models/vgiga/infer"
+    r = httpx.post(url, timeout=30, content=b"{not json", headers={"X-Request-Id": "oip-1"})
+    assert r.status_code == 422 and r.headers["x-request-id"] == "oip-1", r.text
+    r = httpx.post(url, timeout=30, json={"id": "oip-2", "inputs": []})
+    assert r.status_code == 422 and r.headers["x-request-id"] == "oip-2", r.text
+    r = httpx.post(url, timeout=30, content=b"")
+    assert r.status_code == 422 and len(r.headers["x-request-id"]) > 0, r.text
+    raw = tsdf.astype("<f4").tobytes()
+    head = json.dumps({"id": "oip-3", "parameters": dict(FAST), "inputs": [
+        {"name": "tsdf", "datatype": "FP32", "shape": [40, 40, 40],
+         "parameters": {"binary_data_size": len(raw)}}]}).encode()
+    r = httpx.post(url, timeout=60, content=head + raw,
+                   headers={"Inference-Header-Content-Length": str(len(head)),
+                            "Content-Type": "application/octet-stream"})
+    assert r.status_code == 200 and r.headers["x-request-id"] == "oip-3" == r.json()["id"]
+
+    with pytest.raises(grpc.RpcError) as info:
+        vgiga_pb2_grpc.GraspDetectionStub(channel).Detect(
+            _proto(tsdf.tobytes(), max_grasps=0), timeout=30,
+            metadata=[("x-request-id", "grpc-err-1")])
+    assert dict(info.value.trailing_metadata())["x-request-id"] == "grpc-err-1"
+    with pytest.raises(grpc.RpcError) as info:
+        vgiga_pb2_grpc.GraspDetectionStub(channel).Detect(_proto(b"short"), timeout=30)
+    assert len(dict(info.value.trailing_metadata())["x-request-id"]) > 0
+    with pytest.raises(grpc.RpcError) as info:
+        oip_pb2_grpc.GRPCInferenceServiceStub(channel).ModelInfer(
+            oip_pb2.ModelInferRequest(model_name="vgiga", id="grpc-oip-1"), timeout=30)
+    assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+    assert dict(info.value.trailing_metadata())["x-request-id"] == "grpc-oip-1"
 
 
 def test_unknown_routes_and_methods_get_the_error_body(server: Server) -> None:
@@ -313,6 +354,86 @@ def test_oip_bad_input_gives_the_same_message(server: Server, channel: grpc.Chan
 
 
 _TSDF_IN = {"name": "tsdf", "datatype": "FP32", "shape": [40, 40, 40], "data": [0.0] * 64000}
+
+
+@pytest.mark.parametrize(("doc", "blamed"), [
+    ({"inputs": [_TSDF_IN], "parameters": {"binary_data_output": "yes"}},
+     "parameters.binary_data_output"),
+    ({"inputs": [_TSDF_IN], "parameters": {"binary_data_output": 1}},
+     "parameters.binary_data_output"),
+    ({"inputs": [_TSDF_IN], "parameters": {"max_grasps": 3.5}}, "max_grasps"),
+    ({"inputs": [_TSDF_IN], "parameters": {"include_mesh": 1}}, "include_mesh"),
+    ({"inputs": [_TSDF_IN], "parameters": {"origin": [0, 0, 0]}}, "parameters.origin"),
+    ({"inputs": [_TSDF_IN, dict(_TSDF_IN, shape=[1], data=[0.5])]}, "inputs[tsdf]"),
+])
+def test_oip_parameters_have_the_fields_types(server: Server, doc: dict, blamed: str) -> None:
+    """A typed parameter has its field's JSON type, as in the /detect body (a wrong one
+    used to be read as text: binary_data_output "yes" silently meant JSON outputs)."""
+    r = httpx.post(f"{server.url}/v2/models/vgiga/infer", timeout=30, json=doc)
+    assert r.status_code == 422, r.text
+    assert r.json()["error"].startswith(f"{blamed}:"), r.text
+
+
+def test_oip_string_parameters_read_as_query_values(server: Server) -> None:
+    r = httpx.post(f"{server.url}/v2/models/vgiga/infer", timeout=60, json={
+        "inputs": [_TSDF_IN], "parameters": {"max_grasps": "2", "num_samples": "1",
+                                             "binary_data_output": "true"}})
+    assert r.status_code == 200 and r.headers["content-type"] == "application/octet-stream"
+    r = httpx.post(f"{server.url}/v2/models/vgiga/infer", timeout=60, json={
+        "inputs": [_TSDF_IN], "parameters": {"max_grasps": "two"}})
+    assert r.status_code == 422 and r.json()["error"].startswith("max_grasps:")
+
+
+@pytest.mark.parametrize(("body", "says"), [
+    (b'{"inputs":' + b"[" * 5000 + b"]" * 5000 + b"}", "nested too deeply"),
+    (b'{"inputs": [], "inputs": []}', "names the key 'inputs' twice"),
+])
+def test_oip_rest_unreadable_header_is_422(server: Server, body: bytes, says: str) -> None:
+    r = httpx.post(f"{server.url}/v2/models/vgiga/infer", timeout=30, content=body)
+    assert r.status_code == 422 and r.json()["error"].startswith("body:"), r.text
+    assert says in r.json()["error"]
+
+
+@pytest.mark.parametrize("method", ["/vgiga.v1.GraspDetection/Detect",
+                                    "/inference.GRPCInferenceService/ModelInfer"])
+def test_grpc_bytes_that_are_no_message_are_invalid_argument(server: Server,
+                                                             channel: grpc.Channel,
+                                                             method: str) -> None:
+    call = channel.unary_unary(method, request_serializer=None, response_deserializer=None)
+    with pytest.raises(grpc.RpcError) as info:
+        call(b"\xff\xff\xff\xff\x0f\x01\x02", timeout=30)
+    assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT, info.value.details()
+    assert info.value.details().startswith("request: not a valid protobuf message")
+    trailers = dict(info.value.trailing_metadata())
+    assert trailers["vgiga-error-code"] == "invalid_argument"
+    assert trailers["vgiga-error-field"] == "request"
+    metrics = httpx.get(f"{server.url}/metrics", timeout=30).text
+    assert f'route="{method}",status="INVALID_ARGUMENT"' in metrics
+
+
+def test_grpc_infer_raw_and_contents_together_is_refused(channel: grpc.Channel,
+                                                         tsdf: np.ndarray) -> None:
+    req = oip_pb2.ModelInferRequest(model_name="vgiga")
+    t = req.inputs.add(name="tsdf", datatype="FP32", shape=[40, 40, 40])
+    t.contents.fp32_contents.append(0.0)
+    req.raw_input_contents.append(tsdf.tobytes())
+    with pytest.raises(grpc.RpcError) as info:
+        oip_pb2_grpc.GRPCInferenceServiceStub(channel).ModelInfer(req, timeout=30)
+    assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+    assert info.value.details().startswith("inputs[tsdf].contents:")
+
+
+def test_every_rest_error_carries_a_request_id(server: Server) -> None:
+    for method, path in (("GET", "/models/nope"), ("GET", "/nope"), ("GET", "/detect"),
+                         ("GET", "/v2/models/nope")):
+        r = httpx.request(method, f"{server.url}{path}", timeout=30,
+                          headers={"X-Request-Id": "ask-9"})
+        assert r.status_code >= 400 and r.headers["x-request-id"] == "ask-9", (path, r.text)
+        if not path.startswith("/v2"):
+            assert r.json()["request_id"] == "ask-9"
+    r = httpx.get(f"{server.url}/models/nope", timeout=30)
+    assert len(r.headers["x-request-id"]) > 0 and r.json()["request_id"] == r.headers[
+        "x-request-id"]
 
 
 @pytest.mark.parametrize(("doc", "blamed"), [

@@ -20,6 +20,7 @@ import grpc
 import httpx
 import numpy as np
 import pytest
+from grpc_health.v1 import health_pb2, health_pb2_grpc
 from serverproc import FAST, Server, start_server, write_version
 
 from vgiga_client import Client, VgigaError
@@ -159,7 +160,19 @@ def _pickle(d: Path) -> None:
     (d / "model.pt").write_bytes(pickle.dumps({"weights": [1, 2, 3]}))
 
 
+def _other_models(d: Path) -> None:
+    card = json.loads((d / "model_card.json").read_text())
+    card["name"] = "giga"  # a version of another model, copied into this one's folder
+    (d / "model_card.json").write_text(json.dumps(card))
+
+
+def _no_card(d: Path) -> None:
+    (d / "model_card.json").unlink()
+
+
 BAD: dict[str, tuple[Callable[[Path], None], str]] = {
+    "another model's": (_other_models, "says it is a version of model 'giga'"),
+    "no card": (_no_card, "missing model_card.json"),
     "corrupt": (_corrupt, "model.safetensors"),
     "wrong shapes": (_wrong_shapes, "shape"),
     "missing file": (_missing_file, "missing model.safetensors"),
@@ -229,6 +242,67 @@ def test_sighup_rescans_the_repository(server: Server, swap_repo: Path,
             time.sleep(0.1)
         resp = c.detect(tsdf, **FAST)
     assert (resp.model.version, resp.model.digest) == (4, d4)
+
+
+def test_a_partial_reload_says_what_it_applied(server: Server, swap_repo: Path) -> None:
+    """One version rejected, another loaded: the 409 must not claim nothing changed."""
+    model_dir = swap_repo / "vgiga"
+    (model_dir / "7").mkdir()
+    (model_dir / "7" / "config.json").write_text("{}")
+    write_version(swap_repo, "vgiga", 5, seed=5)
+    try:
+        r = reload(server)
+        assert r.status_code == 409, r.text
+        message = r.json()["error"]["message"]
+        assert "version 7: " in message and "missing model.safetensors" in message
+        assert "the other changes were applied (version 5 loaded)" in message, message
+        assert "unchanged" not in message
+        assert r.json()["model"]["latest_version"] == 5
+    finally:
+        shutil.rmtree(model_dir / "7")
+        shutil.rmtree(model_dir / "5")
+    r = reload(server)
+    assert r.status_code == 200 and {"version": 5, "status": "removed"} in [
+        {k: c[k] for k in ("version", "status")} for c in r.json()["changes"]]
+
+
+def _health(server: Server) -> set[int]:
+    with grpc.insecure_channel(server.grpc.removeprefix("grpc://")) as ch:
+        stub = health_pb2_grpc.HealthStub(ch)
+        return {stub.Check(health_pb2.HealthCheckRequest(service=name), timeout=10).status
+                for name in ("", "vgiga.v1.GraspDetection", "inference.GRPCInferenceService")}
+
+
+def test_readiness_and_grpc_health_follow_a_control_reload(tmp_path: Path) -> None:
+    """A load balancer that health-checks gRPC must see what /readyz sees after a reload
+    through the API, both ways (it used to change only at start, SIGHUP and drain); and a
+    default model that is not in the repository yet means not ready, not a crash."""
+    repo = tmp_path / "models"
+    write_version(repo, "vgiga", 1, seed=0)
+    parked = tmp_path / "parked"
+    os.replace(repo / "vgiga", parked)
+    (repo / "giga").mkdir()
+    write_version(repo, "giga", 1, seed=0, model="giga")
+    (repo / "default").write_text("vgiga\n")
+    s = start_server(repo, tmp_path / "server.log", env={"VGIGA_CONTROL_TOKEN": TOKEN})
+    serving, not_serving = ({health_pb2.HealthCheckResponse.SERVING},
+                            {health_pb2.HealthCheckResponse.NOT_SERVING})
+    try:
+        r = httpx.get(f"{s.url}/readyz", timeout=10)
+        assert r.status_code == 503 and "'vgiga' is not in the repository" in r.json()["reason"]
+        assert _health(s) == not_serving
+        os.replace(parked, repo / "vgiga")
+        r = httpx.post(f"{s.url}/models/vgiga/reload", headers=AUTH, timeout=120)
+        assert r.status_code == 200, r.text
+        assert httpx.get(f"{s.url}/readyz", timeout=10).status_code == 200
+        assert _health(s) == serving
+        os.replace(repo / "vgiga", parked)
+        r = httpx.post(f"{s.url}/models/vgiga/reload", headers=AUTH, timeout=120)
+        assert r.status_code == 200, r.text
+        assert httpx.get(f"{s.url}/readyz", timeout=10).status_code == 503
+        assert _health(s) == not_serving
+    finally:
+        s.stop()
 
 
 def test_sigterm_drains_requests_in_flight(server: Server, tsdf: np.ndarray) -> None:

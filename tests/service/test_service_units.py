@@ -71,8 +71,12 @@ def test_default_model_rules(tmp_path: Path) -> None:
     (tmp_path / "default").write_text("b\n")
     assert repo.default_model == "b"
     repo.check_default()
-    with pytest.raises(ValueError, match="'c' is not in the repository"):
-        ModelRepository(tmp_path, "c", loader=lambda p: None).check_default()
+    # a default that is not there (yet) is not an error: the server runs not ready
+    missing = ModelRepository(tmp_path, "c", loader=lambda p: None)
+    missing.check_default()
+    assert not missing.ready
+    assert "default model 'c' is not in the repository" in missing.not_ready_reason()
+    assert "found: a, b" in missing.not_ready_reason()
     (tmp_path / "b" / ".incoming-2").mkdir()  # hidden: a version still being written
     (tmp_path / "b" / "notes").mkdir()  # not an integer: not a version
     assert sorted(ModelRepository._version_dirs(tmp_path / "b")) == [1]
@@ -177,14 +181,16 @@ class _OneBadRequestModel(_SlowModel):
         return [f"r{p.seed}" for _, p in items]
 
 
-def test_one_failing_request_does_not_fail_the_others_in_its_batch() -> None:
+def test_one_failing_request_does_not_fail_the_others_in_its_batch(
+        caplog: pytest.LogCaptureFixture) -> None:
     model = _OneBadRequestModel()
     engine, entry, vol = _started_engine(model)
 
     async def scenario() -> list:
         first = asyncio.ensure_future(engine.run(entry, vol, DetectParams(seed=0), None))
         await asyncio.sleep(0.2)  # the worker now blocks on request 0
-        rest = [asyncio.ensure_future(engine.run(entry, vol, DetectParams(seed=s), None))
+        rest = [asyncio.ensure_future(engine.run(entry, vol, DetectParams(seed=s), None,
+                                                 request_id=f"req-{s}"))
                 for s in (1, 13, 2)]
         await asyncio.sleep(0.2)
         model.gate.set()
@@ -198,6 +204,9 @@ def test_one_failing_request_does_not_fail_the_others_in_its_batch() -> None:
     assert isinstance(out[2], ServiceError) and out[2].kind is ErrorKind.INTERNAL
     assert "cannot handle this grid" in str(out[2])
     assert model.calls == [1, 3, 1, 1]  # the batch of 3 failed; 1 and 2 then ran alone
+    failed = [r for r in caplog.records if r.getMessage().startswith("inference failed")]
+    assert [r.getMessage() for r in failed] == [
+        f"inference failed for request req-13 ({entry.name} version {entry.version})"]
     assert out[1].batch_size == 1 and out[3].batch_size == 1
 
 
