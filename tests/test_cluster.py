@@ -31,6 +31,6 @@ def test_dead_or_malformed_addresses_are_named() -> None:
 
 def test_start_ray_refuses_a_dead_address_quickly() -> None:
     t0 = time.monotonic()
-    with pytest.raises(DatasetError, match="no Ray cluster answers there.*--ray local"):
+    with pytest.raises(DatasetError, match=r"no Ray cluster answers there.*--ray local"):
         start_ray(f"127.0.0.1:{_closed_port()}", 1, DatasetError)
     assert time.monotonic() - t0 < 10
