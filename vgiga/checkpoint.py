@@ -219,16 +219,17 @@ class ModelVersion:
     def stochastic(self) -> bool:
         return type(self.model).stochastic
 
-    def detect(self, vol: TsdfVolume, params: DetectParams,
-               max_samples: int | None = None) -> DetectResult:
+    def detect(self, vol: TsdfVolume, params: DetectParams, max_samples: int | None = None,
+               cancelled: Callable[[], bool] | None = None) -> DetectResult:
         """Ranked grasps for one TSDF (positions in the caller's frame, metres)."""
-        return self.detector.detect_batch([(vol, params)], max_samples)[0]
+        return self.detector.detect_batch([(vol, params)], max_samples, cancelled)[0]
 
     def detect_batch(self, items: Sequence[tuple[TsdfVolume, DetectParams]],
-                     max_samples: int | None = None) -> list[DetectResult]:
+                     max_samples: int | None = None,
+                     cancelled: Callable[[], bool] | None = None) -> list[DetectResult]:
         """The encoder runs once on the stacked batch; each result equals its detect().
-        `max_samples`: see `vgiga.inference.Detector.detect_batch`."""
-        return self.detector.detect_batch(items, max_samples)
+        `max_samples`, `cancelled`: see `vgiga.inference.Detector.detect_batch`."""
+        return self.detector.detect_batch(items, max_samples, cancelled)
 
     def verify(self) -> None:
         """Warm-up + sanity detect on the built-in TSDF; raises CheckpointError."""

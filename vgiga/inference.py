@@ -330,6 +330,11 @@ def calibrated(samples, cfg: InferenceConfig):
         samples.quality, cfg.quality_logit_scale, cfg.quality_logit_bias))
 
 
+class CancelledError(RuntimeError):
+    """A detect stopped part-way because its caller said so (`cancelled`): the service's
+    client deadline passed, and nobody waits for the answer any more."""
+
+
 class WorkLimitError(ValueError):
     """`detect_batch` refused items that would decode more grasp samples than its
     `max_samples` allows (band centres x samples per centre). Raised after the band masks
@@ -342,6 +347,17 @@ class WorkLimitError(ValueError):
         i, (centres, samples) = next(iter(over.items()))
         super().__init__(f"item {i}: {centres} grasp centres x {samples // max(centres, 1)} "
                          f"samples = {samples} samples, over the limit of {limit}")
+
+
+def _checker(cancelled: Callable[[], bool] | None) -> Callable[[], None] | None:
+    if cancelled is None:
+        return None
+
+    def check() -> None:
+        if cancelled():
+            raise CancelledError("the detect was cancelled by its caller")
+
+    return check
 
 
 def samples_needed(model: GraspModel, centres: int, params: DetectParams) -> int:
@@ -368,20 +384,26 @@ class Detector:
         if factored:
             model.encoder.use_inference_kernels()
 
-    def detect(self, vol: TsdfVolume, params: DetectParams,
-               max_samples: int | None = None) -> DetectResult:
-        return self.detect_batch([(vol, params)], max_samples)[0]
+    def detect(self, vol: TsdfVolume, params: DetectParams, max_samples: int | None = None,
+               cancelled: Callable[[], bool] | None = None) -> DetectResult:
+        return self.detect_batch([(vol, params)], max_samples, cancelled)[0]
 
     def detect_batch(self, items: Sequence[tuple[TsdfVolume, DetectParams]],
-                     max_samples: int | None = None) -> list[DetectResult]:
+                     max_samples: int | None = None,
+                     cancelled: Callable[[], bool] | None = None) -> list[DetectResult]:
         """Each item's result equals its `detect`. With `max_samples`, raises
         `WorkLimitError` before any network runs when an item would decode more grasp
         samples than that (its band centres x num_samples): time and memory grow with
         that count (~2 s and ~300 MiB per 10^6 samples on the 2-core development
         machine: `benchmarks/bench_work_limit.py`), and a grid that sends its far field
-        as ~1 has up to ~43 000 centres where a camera's view of a table has ~5 000-8 000."""
+        as ~1 has up to ~43 000 centres where a camera's view of a table has ~5 000-8 000.
+
+        `cancelled` is asked after the encoder and between blocks of samples (a few
+        milliseconds apart); when it says true the detect stops with `CancelledError`, so
+        that a request nobody waits for does not hold the caller's thread to its end."""
         if not items:
             return []
+        check = _checker(cancelled)
         with torch.inference_mode():
             t0 = time.perf_counter()
             values = [np.asarray(v.values, np.float32) for v, _ in items]
@@ -404,7 +426,7 @@ class Detector:
                 planes = self._encode(torch.from_numpy(np.stack(values)), overlap)
                 t_enc = (time.perf_counter() - t0) * 1e3 / len(items)
                 return [self._one(planes, b, vol, p, {"encode_ms": t_enc, "mask_ms": t_mask},
-                                  masks[b], indexes[b], noise[b])
+                                  masks[b], indexes[b], noise[b], check)
                         for b, (vol, p) in enumerate(items)]
             except BaseException:
                 if lane is not None:
@@ -462,9 +484,11 @@ class Detector:
 
     def _one(self, planes, b, vol: TsdfVolume, params: DetectParams,
              timing: dict[str, float], mask: np.ndarray, index: np.ndarray,
-             noise: Callable[[], torch.Tensor] | None):
+             noise: Callable[[], torch.Tensor] | None, check: Callable[[], None] | None = None):
         t = time.perf_counter()
-        samples = self.sample(planes, b, index, params, noise)
+        if check is not None:
+            check()
+        samples = self.sample(planes, b, index, params, noise, check)
         timing["decode_ms"] = (time.perf_counter() - t) * 1e3
         t = time.perf_counter()
         quality = samples.quality.numpy()
@@ -504,9 +528,11 @@ class Detector:
             return self.sample(planes, 0, index, params), index
 
     def sample(self, planes: torch.Tensor, b: int, index: np.ndarray, params: DetectParams,
-               noise: Callable[[], torch.Tensor] | None = None):
+               noise: Callable[[], torch.Tensor] | None = None,
+               check: Callable[[], None] | None = None):
         """Raw grasp samples (N centres x S) at voxel `index` (N, 3) of batch item b; the
-        latent noise from `noise()` (`_noise_plan`), drawn here when not given."""
+        latent noise from `noise()` (`_noise_plan`), drawn here when not given; `check()`
+        between blocks of samples (it raises to stop)."""
         points = torch.from_numpy(centre_points(index))
         if self.factored:
             feats = gather_features(planes, b, torch.from_numpy(index.astype(np.int64)))
@@ -519,7 +545,7 @@ class Detector:
                 noise = self._noise_plan([index], [params], overlap=False)[0][0]
             eps = noise()
         out = self.model.sample_grasps(points, feats, n, float(params.temperature), None,
-                                       factored=self.factored, eps=eps)
+                                       factored=self.factored, eps=eps, between_blocks=check)
         return calibrated(out, self.cfg)
 
     def mesh(self, planes: torch.Tensor, vol: TsdfVolume) -> Mesh | None:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -189,13 +190,16 @@ class GraspModel(nn.Module):
 
     def sample_grasps(self, points: torch.Tensor, feats: torch.Tensor, num_samples: int,
                       temperature: float, gen: torch.Generator | None,
-                      factored: bool = True, eps: torch.Tensor | None = None) -> GraspSamples:
+                      factored: bool = True, eps: torch.Tensor | None = None,
+                      between_blocks: Callable[[], None] | None = None) -> GraspSamples:
         """Grasps at centres `points` (N, 3) (normalised) with plane features (N, 3C).
 
         The latent noise is `eps` (N, num_samples, latent) when given (the inference
         pipeline draws it in parallel streams), else drawn from `gen`. `factored`
         evaluates the latent-independent decoder terms once per centre;
-        `factored=False` is the straightforward computation (same result)."""
+        `factored=False` is the straightforward computation (same result).
+        `between_blocks()` is called between the factored path's blocks of samples (it
+        may raise to stop the computation)."""
         raise NotImplementedError
 
 
@@ -276,8 +280,8 @@ class Giga(GraspModel):
         return q.unsqueeze(1), b["label"].float().unsqueeze(1)
 
     def sample_grasps(self, points, feats, num_samples, temperature, gen, factored=True,
-                      eps=None):
-        q, r, w = self._heads(points, feats)
+                      eps=None, between_blocks=None):
+        q, r, w = self._heads(points, feats)  # one pass over the centres: nothing to stop
         return GraspSamples(torch.sigmoid(q).unsqueeze(1), r.unsqueeze(1),
                             None if w is None else w.unsqueeze(1))
 
@@ -311,7 +315,7 @@ class _LatentGrasp(GraspModel):
         raise NotImplementedError
 
     def sample_grasps(self, points, feats, num_samples, temperature, gen, factored=True,
-                      eps=None):
+                      eps=None, between_blocks=None):
         n = points.shape[0]
         if eps is None:
             eps = _noise((n, num_samples, self.cfg.latent_dim), gen, feats)
@@ -331,6 +335,8 @@ class _LatentGrasp(GraspModel):
         # once above, so the result does not depend on the chunk size.
         chunk = max(64, CHUNK_ROWS // num_samples)
         for a in range(0, n, chunk):
+            if between_blocks is not None:
+                between_blocks()
             b = min(n, a + chunk)
             self.grasp_decoder.run_projected(proj[a:b], scale[a:b] * eps[a:b], out=out[a:b])
         q, r, w = self._split_out(out)

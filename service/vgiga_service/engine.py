@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import functools
 import logging
 import threading
 import time
@@ -25,6 +26,7 @@ from dataclasses import dataclass, field
 import torch
 
 from vgiga.grasps import DetectParams, DetectResult, TsdfVolume
+from vgiga.inference import CancelledError as DetectCancelledError
 from vgiga.inference import WorkLimitError
 from vgiga_service.errors import ErrorKind, ServiceError
 from vgiga_service.metrics import ServiceMetrics
@@ -42,6 +44,20 @@ class _Job:
     request_id: str = "-"  # for the server's log
     enqueued: float = field(default_factory=time.monotonic)
     future: concurrent.futures.Future = field(default_factory=concurrent.futures.Future)
+
+
+def _all_late(jobs: list[_Job]) -> bool:
+    """Every caller of a running batch has given up (its deadline passed): the batch may
+    stop part-way (`vgiga.inference.CancelledError`), freeing the worker for requests
+    that someone still waits for."""
+    now = time.monotonic()
+    return all(j.deadline is not None and now >= j.deadline for j in jobs)
+
+
+def _stopped(job: _Job) -> None:
+    job.future.set_exception(ServiceError(
+        ErrorKind.DEADLINE_EXCEEDED, "the request's deadline passed during its inference, "
+        "which was stopped there"))
 
 
 @dataclass
@@ -214,10 +230,16 @@ class InferenceEngine:
         try:
             if len(live) == 1:
                 results = [model.detect(live[0].volume, live[0].params,
-                                        max_samples=self.max_samples)]
+                                        max_samples=self.max_samples,
+                                        cancelled=functools.partial(_all_late, live))]
             else:
                 results = model.detect_batch([(j.volume, j.params) for j in live],
-                                             max_samples=self.max_samples)
+                                             max_samples=self.max_samples,
+                                             cancelled=functools.partial(_all_late, live))
+        except DetectCancelledError:
+            for job in live:
+                _stopped(job)
+            return
         except WorkLimitError as exc:  # nothing ran: refuse those, compute the others
             for i, job in enumerate(live):
                 if i in exc.over:
@@ -254,7 +276,11 @@ class InferenceEngine:
         t0 = time.perf_counter()
         try:
             result = job.entry.model.detect(job.volume, job.params,
-                                            max_samples=self.max_samples)
+                                            max_samples=self.max_samples,
+                                            cancelled=functools.partial(_all_late, [job]))
+        except DetectCancelledError:
+            _stopped(job)
+            return
         except WorkLimitError as exc:
             self._refuse(job, *exc.over[0], exc.limit)
             return

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -90,12 +91,14 @@ class _SlowModel:
         self.calls: list[int] = []
         self.gate = threading.Event()
 
-    def detect(self, vol: TsdfVolume, params: DetectParams, max_samples: int | None = None) -> str:
+    def detect(self, vol: TsdfVolume, params: DetectParams, max_samples: int | None = None,
+               cancelled: Callable[[], bool] | None = None) -> str:
         self.gate.wait(5)
         self.calls.append(1)
         return f"r{params.seed}"
 
-    def detect_batch(self, items: list, max_samples: int | None = None) -> list[str]:
+    def detect_batch(self, items: list, max_samples: int | None = None,
+               cancelled: Callable[[], bool] | None = None) -> list[str]:
         self.calls.append(len(items))
         return [f"r{p.seed}" for _, p in items]
 
@@ -103,7 +106,8 @@ class _SlowModel:
 class _ThreadCountModel:
     """Answers with the torch thread count of the thread that ran it."""
 
-    def detect(self, vol: TsdfVolume, params: DetectParams, max_samples: int | None = None) -> int:
+    def detect(self, vol: TsdfVolume, params: DetectParams, max_samples: int | None = None,
+               cancelled: Callable[[], bool] | None = None) -> int:
         import torch
 
         return torch.get_num_threads()
@@ -169,12 +173,14 @@ class _OneBadRequestModel(_SlowModel):
     """Fails any call that includes the request with seed 13, as a model that cannot
     handle one input fails the whole batch it is in."""
 
-    def detect(self, vol: TsdfVolume, params: DetectParams, max_samples: int | None = None) -> str:
+    def detect(self, vol: TsdfVolume, params: DetectParams, max_samples: int | None = None,
+               cancelled: Callable[[], bool] | None = None) -> str:
         if params.seed == 13:
             raise RuntimeError("cannot handle this grid")
         return super().detect(vol, params)
 
-    def detect_batch(self, items: list, max_samples: int | None = None) -> list[str]:
+    def detect_batch(self, items: list, max_samples: int | None = None,
+               cancelled: Callable[[], bool] | None = None) -> list[str]:
         self.calls.append(len(items))
         if any(p.seed == 13 for _, p in items):
             raise RuntimeError("cannot handle this grid")
@@ -342,3 +348,39 @@ def test_serve_refuses_a_setting_it_cannot_start_with_in_one_line(
     assert r.returncode == code, r.stderr
     assert message in r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_a_request_whose_deadline_passes_mid_inference_stops_there(tmp_path: Path) -> None:
+    """The caller has its 504; the worker stops between blocks of samples instead of
+    finishing a detect nobody waits for, and serves the next request."""
+    from vgiga.checkpoint import load_model_version
+    from vgiga.inference import CancelledError
+    from vgiga_service.repository import LoadedVersion
+
+    model = load_model_version(write_version(tmp_path, "vgiga", 1, seed=0))
+    # every voxel inside the border is a grasp centre (42 768): at 16 samples each, a
+    # detect of about a second even on a fast machine
+    vol = TsdfVolume(np.ones((40, 40, 40), np.float32))
+    big = DetectParams(num_samples=16, seed=1)
+    with pytest.raises(CancelledError):
+        model.detect(vol, big, cancelled=lambda: True)
+    engine = InferenceEngine(workers=1, max_batch=1, max_queue=4)
+    engine.start()
+    entry = LoadedVersion("vgiga", 1, model, Path("."), (), 0.0)
+    try:
+        t0 = time.monotonic()
+        fut = engine.submit(entry, vol, big, deadline=t0 + 0.3)
+        with pytest.raises(ServiceError) as e:
+            fut.result(timeout=60)
+        stopped_after = time.monotonic() - t0
+        assert e.value.kind is ErrorKind.DEADLINE_EXCEEDED
+        assert "during its inference, which was stopped there" in e.value.message
+        small = engine.submit(entry, TsdfVolume(np.zeros((40, 40, 40), np.float32)),
+                              DetectParams(num_samples=1), deadline=None)
+        assert small.result(timeout=60).result.grasps == []
+    finally:
+        engine.stop()
+    t0 = time.monotonic()
+    model.detect(vol, big)
+    whole = time.monotonic() - t0
+    assert stopped_after < whole, (stopped_after, whole)
