@@ -12,7 +12,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import signal
 import sys
+import threading
 from collections.abc import Callable, Sequence
 
 # Components that contribute subcommands. Order = order in `vgiga --help`.
@@ -101,6 +103,22 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where Ctrl-C would be, so that both stop a job the same way."""
+
+
+def _terminated(signum: int, frame: object) -> None:
+    raise Terminated
+
+
+_RESUME_HINTS = {
+    "generate": "rerun the same command with --resume to continue",
+    "train": "rerun with --resume to continue from the last finished epoch",
+    "evaluate": "rerun the same command to continue",
+    "diversity": "rerun the same command to continue",
+}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -112,6 +130,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except MissingExtraError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 3
+    if threading.current_thread() is threading.main_thread():
+        # Containers, schedulers and `kill` stop a job with SIGTERM, not Ctrl-C: give it
+        # the same clean stop (workers ended, files complete, locks released). `vgiga
+        # serve` installs its own handler (the drain) once its event loop runs.
+        signal.signal(signal.SIGTERM, _terminated)
     try:
         code = func(args)
     except ModuleNotFoundError as exc:  # handlers import their heavy modules lazily too
@@ -120,9 +143,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(f"error: {err}", file=sys.stderr)
         return 3
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        how, code = ("terminated", 143) if isinstance(exc, Terminated) else ("interrupted", 130)
+        hint = _RESUME_HINTS.get(args._command)
+        print(how + (f"; finished work is kept: {hint}" if hint else ""), file=sys.stderr)
+        return code
     except BrokenPipeError:  # `vgiga models | head`: the reader left; say nothing more
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())  # so the interpreter's final flush is quiet

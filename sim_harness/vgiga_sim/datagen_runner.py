@@ -25,6 +25,7 @@ import subprocess
 import sys
 import time
 import traceback
+import zipfile
 from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -81,6 +82,7 @@ class Dataset:
     done: set[int] = field(default_factory=set)
     failed: dict[str, str] = field(default_factory=dict)
     bytes: int = 0
+    points_before: int = 0  # grasp points already on disk when this run started
     created: str = field(default_factory=lambda: datetime.now(UTC).strftime(
         "%Y-%m-%dT%H:%M:%SZ"))
     version: str = field(default_factory=code_version)
@@ -96,14 +98,27 @@ class Dataset:
             if not resume:
                 raise DatasetError(f"{self.root} already holds a dataset; pass --resume to "
                                    f"continue it or choose another --out")
-            old = json.loads(manifest.read_text())
-            differ = [k for k in CONFIG_KEYS if old.get("config", {}).get(k)
-                      != asdict(self.config)[k]]
+            try:
+                old = json.loads(manifest.read_text())
+            except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+                raise DatasetError(f"--resume: {manifest} is not valid JSON ({exc})") from None
+            if not isinstance(old, dict) or not isinstance(old.get("config"), dict):
+                raise DatasetError(
+                    f"--resume: {manifest} is not the manifest of a `vgiga generate` run (it "
+                    "has no config; a merged dataset cannot be continued): generate into "
+                    "another --out and merge again")
+            differ = [k for k in CONFIG_KEYS if old["config"].get(k) != asdict(self.config)[k]]
             if differ:
                 raise DatasetError(
                     f"--resume: {self.root} was made with a different "
                     + ", ".join(f"{k} ({old['config'].get(k)!r}, now "
                                 f"{asdict(self.config)[k]!r})" for k in differ))
+            asked = old.get("scenes_requested")
+            if isinstance(asked, int) and self.config.num_scenes < asked:
+                raise DatasetError(
+                    f"--resume: {self.root} was asked for {asked} scenes of "
+                    f"{self.config.grasps_per_scene} grasp points; --grasps may grow, not "
+                    f"shrink (now {self.config.num_scenes} scenes)")
             self.created = old.get("created", self.created)
         elif self.root.exists() and any(p.name != LOCK for p in self.root.iterdir()):
             raise DatasetError(f"{self.root} is not empty and has no {MANIFEST}; choose an "
@@ -115,9 +130,18 @@ class Dataset:
             index = self._index_of(path)
             if index is None:
                 continue
-            with np.load(path) as d:
-                self._count(index, d["label"], d["yaw_outcome"], path.stat().st_size
-                            + path.with_suffix(".json").stat().st_size)
+            spec = path.with_suffix(".json")
+            if not spec.is_file():
+                raise DatasetError(f"{path}: its scene spec {spec.name} is missing; delete "
+                                   f"{path.name} and rerun with --resume to make the scene again")
+            try:
+                with np.load(path) as d:
+                    label, outcomes = d["label"], d["yaw_outcome"]
+            except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+                raise DatasetError(f"{path}: not a readable scene file ({exc}); delete it and "
+                                   f"{spec.name}, and rerun with --resume to make the scene "
+                                   "again") from None
+            self._count(index, label, outcomes, path.stat().st_size + spec.stat().st_size)
 
     def _index_of(self, path: Path) -> int | None:
         seed, _, index = path.stem.partition("-")
@@ -410,6 +434,7 @@ def generate(config: GenerateConfig, out: Path, *, workers: int = 1, resume: boo
     with dataset_lock(out):
         data = Dataset(out, config, command)
         data.open(resume)
+        data.points_before = data.counts["grasp_points"]
         todo = [i for i in range(config.num_scenes) if i not in data.done]
         data.write_manifest()
         total = config.num_scenes * config.grasps_per_scene
@@ -452,9 +477,11 @@ def generate_command(args: argparse.Namespace) -> int:
     from vgiga_sim.objects import ObjectLoadError
     from vgiga_sim.occupancy import MeshError
 
-    if args.grasps < 1 or args.grasps_per_scene < 1:
-        print("error: --grasps and --grasps-per-scene must be >= 1", file=sys.stderr)
-        return 2
+    for flag, value in (("--grasps", args.grasps), ("--grasps-per-scene", args.grasps_per_scene),
+                        ("--occ-points", args.occ_points)):
+        if value < 1:
+            print(f"error: {flag} must be >= 1, got {value}", file=sys.stderr)
+            return 2
     scenes = -(-args.grasps // args.grasps_per_scene)
     config = GenerateConfig(args.scene, args.objects, args.seed, scenes,
                             args.grasps_per_scene, args.noise, args.occ_points)
@@ -479,7 +506,7 @@ def generate_command(args: argparse.Namespace) -> int:
         print(f"error: {exc.args[0] if isinstance(exc, KeyError) else exc}", file=sys.stderr)
         return 2
     c = data.counts
-    rate = c["grasp_points"] / max(1e-9, time.perf_counter() - t0)
+    rate = (c["grasp_points"] - data.points_before) / max(1e-9, time.perf_counter() - t0)
     print(f"{args.out}: {c['scenes']} scenes, {c['grasp_points']} grasp points "
           f"({c['positives']} positive, {c['negatives']} negative), "
           f"{c['positive_trials']}/{c['trials']} successful trials; "

@@ -213,6 +213,57 @@ def test_a_killed_worker_is_reported_and_its_scene_retried(resumed, tmp_path):
     assert_same(load(resumed), load(root))
 
 
+def test_sigterm_stops_a_run_as_cleanly_as_ctrl_c(tmp_path):
+    """Containers and `kill` send SIGTERM: workers end with the run, finished scenes and a
+    true manifest stay, the lock goes, and the message says how to go on."""
+    root = tmp_path / "term"
+    proc = run_cli(["--grasps", str(3 * G), "--workers", "2", "--out", str(root)])
+    wait_for_scene(root, proc)
+    workers = worker_pids(proc.pid)
+    assert workers
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    assert "terminated; finished work is kept: rerun the same command with --resume" in err
+    assert "Traceback" not in err
+    time.sleep(1)
+    for pid in workers:
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+    manifest = json.loads((root / "manifest.json").read_text())
+    assert manifest["scenes"] == len(list((root / "scenes").glob("*.npz"))) >= 1
+    assert not (root / ".generate.lock").exists()
+
+
+def test_resume_names_what_is_wrong_with_the_folder(one_worker, tmp_path):
+    import shutil
+
+    def copy(name: str) -> Path:
+        return Path(shutil.copytree(one_worker, tmp_path / name))
+
+    cases = []
+    d = copy("notjson")
+    (d / "manifest.json").write_text("{nope")
+    cases.append((d, CONFIG, "manifest.json is not valid JSON"))
+    d = copy("merged")
+    (d / "manifest.json").write_text(json.dumps({"format": "vgiga-dataset", "scenes": 2}))
+    cases.append((d, CONFIG, "has no config; a merged dataset cannot be continued"))
+    d = copy("truncated")
+    npz = sorted((d / "scenes").glob("*.npz"))[0]
+    npz.write_bytes(npz.read_bytes()[:100])
+    cases.append((d, CONFIG, f"{npz.name}: not a readable scene file"))
+    d = copy("nospec")
+    sorted((d / "scenes").glob("*.json"))[0].unlink()
+    cases.append((d, CONFIG, "its scene spec 000000-0000000.json is missing"))
+    fewer = GenerateConfig("pile", None, master_seed=0, num_scenes=1, grasps_per_scene=G,
+                           occ_points=M)
+    cases.append((copy("fewer"), fewer, "was asked for 2 scenes of 24 grasp points; --grasps "
+                                        "may grow, not shrink"))
+    for root, config, says in cases:
+        with pytest.raises(DatasetError, match=re.escape(says)):
+            generate(config, root, workers=1, resume=True, progress=False)
+
+
 def test_balance_selects_clean_points_and_equal_classes(resumed):
     counts = select(resumed, seed=3)
     data = load(resumed)
@@ -239,6 +290,7 @@ def test_ray_makes_the_same_dataset(one_worker, tmp_path):
     (["--objects", "no/such/set"], "unknown object set 'no/such/set'"),
     (["--noise", "loud"], "unknown noise 'loud'"),
     (["--workers", "0"], "--workers must be >= 1"),
+    (["--occ-points", "0"], "--occ-points must be >= 1, got 0"),
 ])
 def test_bad_options_get_clear_errors(tmp_path, capsys, args, message):
     out = tmp_path / "out"
