@@ -253,7 +253,10 @@ def parse_rest_body(body: bytes, header_length: str | None) -> tuple[dict, list[
         if size is None:
             tensors.append(tensor_from_list(name, dtype, shape, t.get("data")))
             continue
-        if not isinstance(size, int) or size < 0 or offset + size > len(binary):
+        if isinstance(size, bool) or not isinstance(size, int) or size < 0:
+            raise invalid(f"inputs[{name}].parameters.binary_data_size",
+                          f"must be a byte count (an integer >= 0), got {size!r}")
+        if offset + size > len(binary):
             raise invalid(f"inputs[{name}].parameters.binary_data_size",
                           f"{size!r} does not fit the {len(binary) - offset} binary bytes "
                           "left in the body")

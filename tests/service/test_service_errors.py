@@ -449,6 +449,8 @@ def test_every_rest_error_carries_a_request_id(server: Server) -> None:
                                          "parameters": {"binary_data": "yes"}}]},
      "outputs[grasp_quality].parameters.binary_data"),
     ({"inputs": [_TSDF_IN], "outputs": [{"name": "nope"}]}, "outputs[nope]"),
+    ({"inputs": [dict(_TSDF_IN, data=None, parameters={"binary_data_size": -5})]},
+     "inputs[tsdf].parameters.binary_data_size"),
 ])
 def test_oip_rest_malformed_header_is_422_naming_the_field(server: Server, doc: dict,
                                                            blamed: str) -> None:
