@@ -143,6 +143,29 @@ def calibration_figures(scores: np.ndarray, labels: np.ndarray) -> dict[str, flo
     }
 
 
+def _check_training_data(src: Path, card: dict, dataset: Path) -> None:
+    """`dataset` holds the scenes the model was trained on (its validation split is only
+    defined there), by the manifest its card recorded: wherever the folder lies now and
+    whatever it is called, before any of it is read."""
+    from vgiga.dataset import DatasetError, read_json, same_data
+
+    record = card.get("training_data") or {}
+    name = record.get("dataset")
+    mpath = dataset / "manifest.json"
+    if not mpath.is_file():
+        raise DatasetError(f"{dataset}: no manifest.json (is this a vgiga dataset directory?)")
+    if "manifest" in record:
+        if not same_data(record["manifest"], read_json(mpath)):
+            raise ConfigError(f"{src} was trained on dataset {name!r}, and {dataset} holds "
+                              "other scenes (its manifest.json differs from the one in the "
+                              "model card): the validation split is only defined on the "
+                              "model's own training data")
+    elif name and name != dataset.resolve().name:  # a card from before the manifest record
+        raise ConfigError(f"{src} was trained on dataset {name!r}, not "
+                          f"{dataset.resolve().name!r}: its validation split is only defined "
+                          "on its own training data")
+
+
 def calibrate(src: Path, dataset: Path, out: Path, selection: str | None = None,
               val_fraction: float | None = None, seed: int | None = None,
               num_samples: int = DEFAULT_SAMPLES, temperature: float = DEFAULT_TEMPERATURE,
@@ -175,12 +198,8 @@ def calibrate(src: Path, dataset: Path, out: Path, selection: str | None = None,
     if val_fraction is None or seed is None:
         raise ConfigError(f"{src}: the model card has no train_config (val_fraction, seed);"
                           " pass --val-fraction and --seed of the run's split")
+    _check_training_data(src, loaded.card, Path(dataset))
     arrays = read_dataset(Path(dataset), selection)
-    card_ds = (loaded.card.get("training_data") or {}).get("dataset")
-    if card_ds and card_ds != Path(dataset).resolve().name:
-        raise ConfigError(f"{src} was trained on dataset {card_ds!r}, not "
-                          f"{Path(dataset).resolve().name!r}: its validation split is only "
-                          "defined on its own training data")
     _, val_rows = split_rows(arrays, float(val_fraction), int(seed))
     if val_rows.size == 0:
         raise ConfigError("the validation split is empty (val_fraction 0?)")

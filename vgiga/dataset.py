@@ -74,6 +74,18 @@ def read_json(path: Path) -> object:
         raise DatasetError(f"{path}: not valid JSON ({exc})") from None
 
 
+SELECTION_MARKS = ("cleaned", "balanced", "splits")  # what `vgiga balance` may change
+
+
+def same_data(recorded: object, manifest: object) -> bool:
+    """Two manifests describe the same scenes: equal but for the selection marks that
+    `vgiga balance` sets (the scenes may not differ; the selections may be redone)."""
+    if not isinstance(recorded, dict) or not isinstance(manifest, dict):
+        return False
+    return ({k: v for k, v in recorded.items() if k not in SELECTION_MARKS}
+            == {k: v for k, v in manifest.items() if k not in SELECTION_MARKS})
+
+
 def read_dataset(root: Path, selection: str | None = None) -> SceneArrays:
     """Read every finished scene of dataset `root` (optionally a splits/<selection>.json)."""
     root = Path(root)

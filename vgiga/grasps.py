@@ -32,6 +32,22 @@ class DetectParams:
     seed: int = 0  # same seed + same input + same model version = same answer
     include_mesh: bool = False  # marching cubes on the occupancy head
 
+    def __post_init__(self) -> None:
+        """In-process callers get the checks the service's contract makes (its ranges
+        are narrower: num_samples <= 64, max_grasps <= 1024, temperature <= 5)."""
+        for name in ("num_samples", "max_grasps", "seed"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | np.integer):
+                raise ValueError(f"DetectParams.{name} must be an integer, got {v!r}")
+        for name, lo in (("num_samples", 1), ("max_grasps", 1), ("seed", 0)):
+            if getattr(self, name) < lo:
+                raise ValueError(f"DetectParams.{name} must be >= {lo}, got {getattr(self, name)}")
+        if not 0.0 <= float(self.min_quality) <= 1.0:
+            raise ValueError(f"DetectParams.min_quality must be in [0, 1], got {self.min_quality}")
+        if not (np.isfinite(self.temperature) and self.temperature >= 0):
+            raise ValueError(f"DetectParams.temperature must be >= 0 and finite, got "
+                             f"{self.temperature}")
+
 
 @dataclass(frozen=True)
 class TsdfVolume:
@@ -40,6 +56,27 @@ class TsdfVolume:
     values: np.ndarray  # (40, 40, 40) float32, [i, j, k] = [x, y, z]
     origin: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m, corner of voxel (0, 0, 0)
     voxel_size: float = grid.VOXEL_SIZE  # m
+
+    def __post_init__(self) -> None:
+        """The checks of the service's contract, for in-process callers: the grid's shape,
+        finite values in the wire encoding's [0, 1], a finite origin, a positive voxel
+        size (any real dtype is taken; detect reads the grid as float32)."""
+        v = self.values
+        if not isinstance(v, np.ndarray) or v.shape != grid.SHAPE or v.dtype.kind not in "fiu":
+            raise ValueError(f"TsdfVolume.values must be a real array of shape "
+                             f"{grid.SHAPE}, got "
+                             f"{getattr(v, 'shape', type(v).__name__)} {getattr(v, 'dtype', '')}")
+        lo, hi = float(v.min()), float(v.max())
+        if not (np.isfinite(lo) and np.isfinite(hi)):
+            raise ValueError("TsdfVolume.values has NaN or infinite values; the wire encoding "
+                             "is finite, in [0, 1]")
+        if lo < 0.0 or hi > 1.0:
+            raise ValueError(f"TsdfVolume.values must lie in [0, 1] (the wire encoding "
+                             f"(t + 1) / 2, 0 = unobserved), got min {lo:g}, max {hi:g}")
+        if len(self.origin) != 3 or not all(np.isfinite(x) for x in self.origin):
+            raise ValueError(f"TsdfVolume.origin must be 3 finite numbers, got {self.origin!r}")
+        if not (np.isfinite(self.voxel_size) and self.voxel_size > 0):
+            raise ValueError(f"TsdfVolume.voxel_size must be > 0, got {self.voxel_size!r}")
 
 
 @dataclass(frozen=True)

@@ -373,10 +373,9 @@ def _check_same_data(out: Path, manifest: dict, dataset: str) -> None:
         recorded = json.loads(card_path.read_text())["training_data"]["manifest"]
     except (OSError, ValueError, KeyError, TypeError):
         return  # an older run without the record: the config check above stands
-    # the selection marks of `vgiga balance` may change; the scenes may not
-    marks = ("cleaned", "balanced", "splits")
-    if not isinstance(recorded, dict) or {k: v for k, v in recorded.items() if k not in marks} \
-            != {k: v for k, v in manifest.items() if k not in marks}:
+    from vgiga.dataset import same_data
+
+    if not same_data(recorded, manifest):
         raise ConfigError(f"--dataset {dataset}: not the data this run trained on (its "
                           f"manifest.json differs from the one recorded in {card_path}); "
                           "resume with that dataset, or start a new run")

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,7 +16,7 @@ from vgiga.cli import main
 from vgiga.config import ConfigError
 from vgiga.grasps import DetectParams, TsdfVolume
 from vgiga.inference import calibrate_quality
-from vgiga.synthetic import demo_tsdf
+from vgiga.synthetic import demo_tsdf, write_dataset
 
 SMALL = ["--set", "c_dim=8", "--set", "unet_start_filters=8", "--set", "hidden=16"]
 
@@ -94,15 +96,19 @@ def test_calibrate_writes_a_calibrated_version_with_the_same_weights(tiny_datase
     assert main(["calibrate", str(run / "best"), "--dataset", str(tiny_dataset), "--out",
                  str(out)]) == 2
     assert "written once" in capsys.readouterr().err
-    other = tmp_path / "other"
-    other.mkdir()
-    (other / "manifest.json").write_text((tiny_dataset / "manifest.json").read_text())
-    for p in (tiny_dataset / "scenes").iterdir():
-        (other / "scenes").mkdir(exist_ok=True)
-        (other / "scenes" / p.name).write_bytes(p.read_bytes())
-    assert main(["calibrate", str(run / "best"), "--dataset", str(other), "--out",
-                 str(tmp_path / "models" / "vg" / "3")]) == 2
-    assert "was trained on dataset" in capsys.readouterr().err
+    # ... known by its manifest (as recorded in the card), not by the folder's name:
+    # the same data copied elsewhere under another name is the model's data ...
+    moved = Path(shutil.copytree(tiny_dataset, tmp_path / "moved"))
+    assert main(["calibrate", str(run / "best"), "--dataset", str(moved), "--out",
+                 str(tmp_path / "models" / "vg" / "3"), "--num-samples", "4"]) == 0, \
+        capsys.readouterr().err
+    # ... and other data under the same name is not, refused before it is read
+    impostor = write_dataset(tmp_path / "elsewhere" / tiny_dataset.name, scenes=5, seed=9,
+                             grasps_per_scene=24, occ_points=2000)
+    assert main(["calibrate", str(run / "best"), "--dataset", str(impostor), "--out",
+                 str(tmp_path / "models" / "vg" / "4"), "--selection", "nope"]) == 2
+    err = capsys.readouterr().err
+    assert "holds other scenes" in err and "not found" not in err, err
     # --out must be a place the server serves from, checked before the fit runs
     (tmp_path / "afile").write_text("x")
     for bad, says in (("models/vg/latest", "positive integer"), ("models/vg/0", "positive "

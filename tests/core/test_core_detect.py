@@ -7,6 +7,7 @@ import dataclasses
 import json
 import os
 import platform
+import re
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -179,6 +180,28 @@ def test_width_absent_for_models_without_width(versions):
 
 def _quat_z(angle):
     return np.array([0.0, 0.0, np.sin(angle / 2), np.cos(angle / 2)])
+
+
+@pytest.mark.parametrize(("make", "says"), [
+    (lambda g: TsdfVolume(g[:39]), "shape (40, 40, 40), got (39, 40, 40)"),
+    (lambda g: TsdfVolume(g[None]), "shape (40, 40, 40)"),
+    (lambda g: TsdfVolume(g.tolist()), "got list"),
+    (lambda g: TsdfVolume(np.where(g > 0.9, np.nan, g)), "NaN or infinite"),
+    (lambda g: TsdfVolume(g * 3), "must lie in [0, 1]"),
+    (lambda g: TsdfVolume(g, voxel_size=0.0), "voxel_size must be > 0"),
+    (lambda g: TsdfVolume(g, origin=(0.0, float("nan"), 0.0)), "origin must be 3 finite"),
+    (lambda g: DetectParams(num_samples=0), "num_samples must be >= 1"),
+    (lambda g: DetectParams(num_samples=2.5), "num_samples must be an integer"),
+    (lambda g: DetectParams(max_grasps=0), "max_grasps must be >= 1"),
+    (lambda g: DetectParams(temperature=-1), "temperature must be >= 0"),
+    (lambda g: DetectParams(min_quality=1.5), "min_quality must be in [0, 1]"),
+    (lambda g: DetectParams(seed=-3), "seed must be >= 0"),
+])
+def test_in_process_inputs_are_checked_as_the_service_checks_them(make, says):
+    """A researcher calling detect directly gets the contract's errors, not a torch
+    traceback, a ZeroDivisionError or silently empty or negative results."""
+    with pytest.raises(ValueError, match=re.escape(says)):
+        make(demo_tsdf())
 
 
 def test_postprocess_nms_threshold_dedup_and_ranking():
