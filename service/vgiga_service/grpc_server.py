@@ -108,22 +108,21 @@ class _Guarded:
         route = f"/{self.prefix}/{name}"
         self.service.metrics.in_flight.inc()
         status, model = grpc.StatusCode.OK, None
+        ids = request_id if request_id is not None else []
         try:
             reply, model = await call()
             return reply
         except ServiceError as err:
             status = err.kind.grpc_code
-            rid = tuple(("x-request-id", r) for r in (request_id or [])[:1])
-            await context.abort(status, err.message,
-                                trailing_metadata=err.grpc_trailers() + rid)
+            await context.abort(status, err.message, trailing_metadata=err.grpc_trailers()
+                                + tuple(("x-request-id", r) for r in ids[:1]))
         except Exception as exc:
             if isinstance(exc, grpc.aio.AbortError):
                 raise
-            rid = tuple(("x-request-id", r) for r in (request_id or [])[:1])
-            log.exception("%s failed (request %s)", route, rid[0][1] if rid else "-")
+            log.exception("%s failed (request %s)", route, ids[0] if ids else "-")
             status = grpc.StatusCode.INTERNAL
             await context.abort(status, f"internal error: {type(exc).__name__}",
-                                trailing_metadata=rid)
+                                trailing_metadata=tuple(("x-request-id", r) for r in ids[:1]))
         finally:
             self.service.metrics.in_flight.dec()
             self.service.metrics.count("grpc", route, status.name,
