@@ -294,7 +294,9 @@ class GraspDataset(Dataset):
 class SceneGroupDataset(Dataset):
     """Items of `group` grasp points of one scene each, so that one encoder pass serves
     `group` grasps. Per epoch every scene's rows are shuffled and cut into groups; the
-    last group of a scene is filled up with other rows of that scene."""
+    last group of a scene is filled up with other rows of that scene. An item's `real`
+    (G,) bool marks the rows that are not such fillers, so that validation scores every
+    grasp point once (the fillers would weigh some points twice)."""
 
     def __init__(self, arrays: SceneArrays, rows: np.ndarray, group: int, occ_points: int,
                  seed: int, augment: bool = False) -> None:
@@ -311,19 +313,24 @@ class SceneGroupDataset(Dataset):
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch
         self.groups: list[np.ndarray] = []
+        self.real: list[np.ndarray] = []
         for rs in self.by_scene:
             rng = np.random.default_rng([self.seed, epoch, int(self.a.grasp_scene[rs[0]])])
             perm = rng.permutation(rs)
             pad = (-perm.size) % self.group
+            real = np.concatenate([np.ones(perm.size, bool), np.zeros(pad, bool)])
             perm = np.concatenate([perm, rng.choice(rs, pad)])
             self.groups += list(perm.reshape(-1, self.group))
+            self.real += list(real.reshape(-1, self.group))
 
     def __len__(self) -> int:
         return len(self.groups)
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         rng = np.random.default_rng([self.seed, self.epoch, 1 << 40, i])
-        return make_item(self.a, self.groups[i], rng, self.occ_points, self.augment)
+        item = make_item(self.a, self.groups[i], rng, self.occ_points, self.augment)
+        item["real"] = torch.from_numpy(self.real[i].copy())
+        return item
 
 
 def split_rows(arrays: SceneArrays, val_fraction: float, seed: int

@@ -123,18 +123,23 @@ def _load_optimizer(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor]
 
 def evaluate(model: GraspModel, loader: DataLoader, device: torch.device, seed: int,
              epoch: int, stream: int = 2) -> dict[str, float]:
-    """Validation: mean loss terms and the quality's accuracy / precision / recall."""
+    """Validation: mean loss terms (over the loader's items, fillers included) and the
+    quality's accuracy / precision / recall over the grasp points, each once."""
     model.eval()
     conf = Confusion()
     sums: dict[str, float] = {}
-    n = 0
+    n = points = 0
     gen = _generator(device, seed, epoch, stream)
     with torch.no_grad():
         for batch in loader:
             batch = _to(batch, device)
             out = model.loss(batch, gen)
             prob, target = model.eval_quality(batch, gen)
+            if "real" in batch:  # a grouped item's fillers: every point is scored once
+                real = batch["real"].reshape(-1)
+                prob, target = prob[real], target[real]
             conf.add(prob, target)
+            points += prob.shape[0]
             b = batch["label"].numel()
             for k, v in out.terms.items():
                 sums[k] = sums.get(k, 0.0) + v * b
@@ -142,6 +147,7 @@ def evaluate(model: GraspModel, loader: DataLoader, device: torch.device, seed: 
     model.train()
     res = {f"val_{k}": v / max(n, 1) for k, v in sums.items()}
     res.update(conf.metrics("val_"))
+    res["val_points"] = points  # grasp points scored (each once)
     return res
 
 
@@ -188,7 +194,8 @@ def _read_metrics(path: Path) -> list[dict[str, Any]]:
     if not path.is_file():
         return []
     with open(path, newline="") as f:
-        return [{k: (int(v) if k in ("epoch", "steps") else float(v)) for k, v in r.items()
+        return [{k: (int(v) if k in ("epoch", "steps", "val_points") else float(v))
+                 for k, v in r.items()
                  if v != ""} for r in csv.DictReader(f)]
 
 

@@ -302,3 +302,28 @@ def test_export_refuses_a_name_the_server_would_not_serve(tiny_dataset, tmp_path
                  "--version", "1"]) == 2
     assert "is not a directory" in capsys.readouterr().err
     assert not (tmp_path / "evil").exists() and not repo.exists()
+
+
+@pytest.mark.parametrize("model", ["giga", "vgiga-cvae"])
+def test_validation_scores_every_point_once(tiny_dataset, tmp_path, model):
+    """Groups of 32 over scenes of 24 points: the loader fills each group with 8 repeats,
+    which validation must not score (they weighed some points twice)."""
+    import numpy as np
+    import torch
+
+    from vgiga.dataset import SceneGroupDataset, read_dataset, split_rows
+
+    arrays = read_dataset(tiny_dataset)
+    _, val_rows = split_rows(arrays, 0.25, 0)
+    ds = SceneGroupDataset(arrays, val_rows, 32, 100, seed=1)
+    real = np.concatenate([g[m] for g, m in zip(ds.groups, ds.real, strict=True)])
+    assert sorted(real) == sorted(val_rows) and sum(len(g) for g in ds.groups) > len(real)
+    assert ds[0]["real"].dtype == torch.bool
+    out = tmp_path / "run"
+    assert main(["train", "--dataset", str(tiny_dataset), "--model", model, "--out", str(out),
+                 "--epochs", "1", "--batch-size", "2", "--grasps-per-item", "32",
+                 "--val-fraction", "0.25", "--seed", "0", "--max-steps-per-epoch", "1",
+                 *SMALL]) == 0
+    with open(out / "metrics.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert {int(r["val_points"]) for r in rows} == {len(val_rows)}
