@@ -143,6 +143,11 @@ class EvalConfig(RunSettings):
     max_failed_rounds: int = 3
     ray_address: str | None = None  # run rounds on Ray actors ("local": a private instance)
 
+    def detect_options(self) -> dict[str, Any]:
+        """The detect request's options this run sets (the rest: the server's defaults)."""
+        return {k: getattr(self, k) for k in ("num_samples", "max_grasps", "min_quality",
+                                              "temperature") if getattr(self, k) is not None}
+
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.rounds < 1:
@@ -330,8 +335,7 @@ class RoundRunner:
                retries: list[dict[str, Any]]) -> tuple[Any, float]:
         """One detect request with retry and backoff; (response, client-side latency ms)."""
         cfg = self.cfg
-        options = {k: getattr(cfg, k) for k in ("num_samples", "max_grasps", "min_quality",
-                                                  "temperature") if getattr(cfg, k) is not None}
+        options = cfg.detect_options()
 
         def call() -> tuple[Any, float]:
             t0 = time.perf_counter()
@@ -715,9 +719,7 @@ def run_evaluation(config: EvalConfig | dict[str, Any], merge: Sequence[Path] = 
     _check_resume(cfg, out)
     check_scenes(cfg)
     models = resolve_models(cfg)
-    check_options(cfg, models, [{k: getattr(cfg, k) for k in (
-        "num_samples", "max_grasps", "min_quality", "temperature")
-        if getattr(cfg, k) is not None}])
+    check_options(cfg, models, [cfg.detect_options()])
     atomic_write(out / "config.json", json.dumps(cfg.to_dict(), indent=2))
 
     figure_seed, figure_round = cfg.seeds[0], 0
