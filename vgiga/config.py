@@ -121,6 +121,9 @@ class ModelConfig:
     hidden: int = 32  # decoder width
     n_blocks: int = 5  # decoder residual blocks
     latent_dim: int = 64  # VAE latent size (paper default 64)
+    # the grasp decoder's block before which z enters (0: at its input); the blocks before
+    # it see the centre only and run once per centre at inference, not once per sample
+    latent_block: int = 0
     kl_weight: float = 0.1  # w in the paper's loss
     train_samples: int = 10  # n latent samples per centre during training (paper: 10)
     width_weight: float = 0.01  # weight of the squared width error in voxel units (facts §5.2)
@@ -136,6 +139,9 @@ class ModelConfig:
                     "latent_dim", "train_samples"):
             if getattr(self, key) < 1:
                 raise ConfigError(f"ModelConfig.{key} must be >= 1, got {getattr(self, key)}")
+        if not 0 <= self.latent_block < self.n_blocks:
+            raise ConfigError(f"ModelConfig.latent_block must be in [0, n_blocks - 1 = "
+                              f"{self.n_blocks - 1}], got {self.latent_block}")
         if self.prior_quality_samples < 0:
             raise ConfigError("ModelConfig.prior_quality_samples must be >= 0, got "
                               f"{self.prior_quality_samples}")

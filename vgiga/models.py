@@ -295,7 +295,8 @@ class _LatentGrasp(GraspModel):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__(cfg)
         self.out_dim = 5 + int(cfg.predict_width)
-        self.grasp_decoder = self._decoder(self.out_dim, z_dim=cfg.latent_dim)
+        self.grasp_decoder = LocalDecoder(self.feat_dim, cfg.hidden, cfg.n_blocks,
+                                          self.out_dim, cfg.latent_dim, cfg.latent_block)
 
     def _split_out(self, out: torch.Tensor):
         q = out[..., 0]

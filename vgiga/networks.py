@@ -148,50 +148,65 @@ class ResBlock(nn.Module):
 class LocalDecoder(nn.Module):
     """ConvONet local decoder (facts §4.6) with an optional extra input (the latent z).
 
-    h = Linear(p) [+ Linear(z)]; per block i: h = ResBlock_i(h + Linear_i(c)); out =
-    Linear(relu(h)). `p` is (.., 3) normalised, `c` the (.., 3C) plane features, `z` the
-    (.., latent) extra input. The feature projections Linear_i(c) and Linear(p) do not
-    depend on z: `project` computes them once so that `run_projected` can evaluate many
-    z per point (the factored form used at inference).
+    h = Linear(p); per block i: [h += Linear(z) when i == z_block;] h = ResBlock_i(h +
+    Linear_i(c)); out = Linear(relu(h)). `p` is (.., 3) normalised, `c` the (.., 3C) plane
+    features, `z` the (.., latent) extra input. `z_block` (0: at the input, as ConvONet's
+    conditioning) is the block before which z enters: the blocks before it see the centre
+    only. Everything that does not depend on z (the feature projections Linear_i(c),
+    Linear(p) and the first `z_block` blocks) is computed once per point by `project`, so
+    that `run_projected` can evaluate many z per point (the factored form used at
+    inference).
     """
 
-    def __init__(self, c_in: int, hidden: int, n_blocks: int, out_dim: int, z_dim: int = 0):
+    def __init__(self, c_in: int, hidden: int, n_blocks: int, out_dim: int, z_dim: int = 0,
+                 z_block: int = 0):
         super().__init__()
+        if not 0 <= z_block < n_blocks:
+            raise ValueError(f"z_block must be in [0, {n_blocks - 1}], got {z_block}")
         self.fc_p = nn.Linear(3, hidden)
         self.fc_z = nn.Linear(z_dim, hidden, bias=False) if z_dim > 0 else None
+        self.z_block = z_block
         self.fc_c = nn.ModuleList(nn.Linear(c_in, hidden) for _ in range(n_blocks))
         self.blocks = nn.ModuleList(ResBlock(hidden) for _ in range(n_blocks))
         self.fc_out = nn.Linear(hidden, out_dim)
 
     def forward(self, p: torch.Tensor, c: torch.Tensor, z: torch.Tensor | None = None):
+        if self.fc_z is not None and z is None:
+            raise ValueError("this decoder needs a latent input z")
         h = self.fc_p(p)
-        if self.fc_z is not None:
-            if z is None:
-                raise ValueError("this decoder needs a latent input z")
-            h = h + self.fc_z(z)
-        for fc_c, block in zip(self.fc_c, self.blocks, strict=True):
+        for i, (fc_c, block) in enumerate(zip(self.fc_c, self.blocks, strict=True)):
+            if i == self.z_block and self.fc_z is not None:
+                h = h + self.fc_z(z)
             h = block(h + fc_c(c))
         return self.fc_out(F.relu(h))
 
     def project(self, p: torch.Tensor, c: torch.Tensor,
                 z_mean: torch.Tensor | None = None) -> torch.Tensor:
-        """Latent-independent terms (N, n_blocks + 1, hidden) for `run_projected`.
+        """Latent-independent terms (N, n_blocks - z_block + 1, hidden) for
+        `run_projected`.
 
-        Row i < n_blocks is what is added to h before block i: Linear_i(c), plus the
-        previous block's output bias, plus (block 0) Linear(p) and Linear_z(z_mean) when a
-        latent mean is given (then `run_projected` takes z - z_mean). The last row is the
-        last block's output bias."""
-        k = len(self.fc_c)
+        Row j < n_blocks - z_block is what is added to h before block z_block + j:
+        Linear(c) of that block, plus the previous block's output bias (j > 0), plus
+        (j = 0) the output of the blocks before z_block (Linear(p) when z_block = 0) and
+        Linear_z(z_mean) when a latent mean is given (then `run_projected` takes
+        z - z_mean). The last row is the last block's output bias."""
+        k0 = self.z_block
+        k = len(self.fc_c) - k0
+        hidden = self.fc_p.out_features
+        h = self.fc_p(p)
+        for fc_c, block in zip(self.fc_c[:k0], self.blocks[:k0], strict=True):
+            h = block(h + fc_c(c))
         # one (N, F) x (F, K * H) matmul instead of K thin ones
-        w = torch.cat([fc.weight for fc in self.fc_c], dim=0)
-        b = torch.cat([fc.bias for fc in self.fc_c], dim=0)
-        proj = c.new_empty(c.shape[0], k + 1, self.fc_p.out_features)
-        torch.addmm(b, c, w.t(), out=proj[:, :k].view(c.shape[0], k * proj.shape[-1]))
-        proj[:, 0] += self.fc_p(p)
+        w = torch.cat([fc.weight for fc in self.fc_c[k0:]], dim=0)
+        b = torch.cat([fc.bias for fc in self.fc_c[k0:]], dim=0)
+        proj = c.new_empty(c.shape[0], k + 1, hidden)
+        torch.addmm(b, c, w.t(), out=proj[:, :k].view(c.shape[0], k * hidden))
+        proj[:, 0] += h
         if z_mean is not None:
             assert self.fc_z is not None
             proj[:, 0].addmm_(z_mean, self.fc_z.weight.t())
-        proj[:, 1:k] += torch.stack([blk.fc1.bias for blk in self.blocks[:-1]])
+        if k > 1:
+            proj[:, 1:k] += torch.stack([blk.fc1.bias for blk in self.blocks[k0:-1]])
         proj[:, k] = self.blocks[-1].fc1.bias
         return proj
 
@@ -207,8 +222,8 @@ class LocalDecoder(nn.Module):
         h = flat.view(n, s, hidden)
         relu_buf = torch.empty_like(flat)
         mid = torch.empty_like(flat)
-        for i, block in enumerate(self.blocks):
-            h += proj[:, i : i + 1]
+        for j, block in enumerate(self.blocks[self.z_block:]):
+            h += proj[:, j : j + 1]
             torch.clamp_min(flat, 0.0, out=relu_buf)
             torch.addmm(block.fc0.bias, relu_buf, block.fc0.weight.t(), out=mid)
             mid.relu_()

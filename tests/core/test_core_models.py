@@ -26,6 +26,11 @@ from vgiga.rotations import flip_z, rotation_loss, symmetric_rotation_features
 from vgiga.synthetic import demo_tsdf
 
 
+# the shapes of the fast vgiga-cvae (models/vgiga-cvae/5): a narrower U-Net, 16-d latent,
+# 3 decoder blocks with z entering before the last
+FAST = {"unet_start_filters": 16, "latent_dim": 16, "n_blocks": 3, "latent_block": 2}
+
+
 def _batch(dataset_dir, n=8, occ=256, rows=None):
     arrays = read_dataset(dataset_dir)
     rows = np.arange(n) if rows is None else rows
@@ -48,15 +53,41 @@ def test_config_rejects_unknown_keys_and_wrong_types():
         from_dict(ModelConfig, {"prior": "gmm"})
 
 
+def test_latent_block_must_name_a_decoder_block():
+    from_dict(ModelConfig, {"n_blocks": 3, "latent_block": 2}).validate()
+    for bad in (3, -1):
+        with pytest.raises(ConfigError, match=r"latent_block must be in \[0, n_blocks - 1 = 2\]"):
+            from_dict(ModelConfig, {"n_blocks": 3, "latent_block": bad}).validate()
+
+
+def test_z_before_a_later_block_leaves_the_first_blocks_latent_free():
+    """With latent_block k, the grasp decoder's first k blocks see the centre only: the
+    latent input changes nothing before block k (so inference runs them once per centre)."""
+    model = build_model(default_config("vgiga-cvae", **FAST)).eval()
+    dec = model.grasp_decoder
+    for p in dec.parameters():
+        p.data.normal_(0, 0.1)
+    seen = []
+    hook = dec.blocks[FAST["latent_block"] - 1].register_forward_hook(
+        lambda _m, _i, out: seen.append(out.clone()))
+    pts, feats = torch.rand(7, 3) - 0.5, torch.randn(7, model.feat_dim)
+    with torch.no_grad():
+        a = dec(pts, feats, torch.randn(7, FAST["latent_dim"]))
+        b = dec(pts, feats, torch.randn(7, FAST["latent_dim"]))
+    hook.remove()
+    assert torch.equal(seen[0], seen[1]) and not torch.allclose(a, b)
+
+
 def test_paper_defaults():
     cfg = default_config("vgiga")
     assert (cfg.latent_dim, cfg.kl_weight, cfg.train_samples) == (64, 0.1, 10)
     assert not cfg.predict_width and default_config("giga").predict_width
 
 
-@pytest.mark.parametrize("name", known_models())
-def test_every_registered_model_trains_two_steps(name, tiny_dataset):
-    model = build_model(default_config(name))
+@pytest.mark.parametrize(("name", "overrides"), [
+    *[(name, {}) for name in known_models()], ("vgiga", FAST), ("vgiga-cvae", FAST)])
+def test_every_registered_model_trains_two_steps(name, overrides, tiny_dataset):
+    model = build_model(default_config(name, **overrides))
     opt = torch.optim.Adam(model.parameters(), lr=2e-4)
     batch = _batch(tiny_dataset, n=4)
     gen = torch.Generator().manual_seed(0)
@@ -150,10 +181,13 @@ def test_voxel_centre_gather_equals_bilinear_sampling():
     assert torch.allclose(bilinear, gathered, rtol=1e-5, atol=1e-5)
 
 
-@pytest.mark.parametrize("name,prior", [("vgiga", "learned"), ("vgiga-cvae", "learned"),
-                                        ("vgiga-cvae", "standard")])
-def test_factored_sampling_equals_the_straightforward_computation(name, prior):
-    cfg = dataclasses.replace(default_config(name), prior=prior)
+@pytest.mark.parametrize("name,prior,overrides", [
+    ("vgiga", "learned", {}), ("vgiga-cvae", "learned", {}), ("vgiga-cvae", "standard", {}),
+    # z entering a later block (the first blocks run once per centre), and the last one
+    ("vgiga-cvae", "learned", FAST), ("vgiga", "learned", {"latent_block": 4}),
+])
+def test_factored_sampling_equals_the_straightforward_computation(name, prior, overrides):
+    cfg = dataclasses.replace(default_config(name, **overrides), prior=prior)
     model = build_model(cfg).eval()
     # non-zero second layers, so the residual branches matter
     for p in model.parameters():
