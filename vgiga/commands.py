@@ -40,6 +40,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "models/vgiga/4; same registry model) instead of a fresh "
                         "initialisation: fine-tuning; epoch 0 of metrics.csv is its "
                         "validation on this run's split")
+    p.add_argument("--teacher", default=None, metavar="MODEL_DIR",
+                   help="distil the encoder from this model version's (frozen) encoder: "
+                        "the planes' normalised squared difference joins the loss (same "
+                        "c_dim; e.g. a narrower U-Net learning models/vgiga-cvae/4's)")
+    p.add_argument("--teacher-weight", type=float, default=None,
+                   help="weight of the distillation term (default 1)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="model config override, e.g. --set kl_weight=0.01 (repeatable)")
 

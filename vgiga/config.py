@@ -213,8 +213,16 @@ class TrainConfig:
     # start from these weights (a model version directory, e.g. models/vgiga/4) instead
     # of a fresh initialisation: fine-tuning on new data
     init: str | None = None
+    # distil the encoder from this model version's (frozen) encoder: teacher_weight *
+    # mean squared plane difference, over the teacher planes' mean square, is added to the
+    # loss of every training step (a smaller encoder learns the larger one's features)
+    teacher: str | None = None
+    teacher_weight: float = 1.0
 
     def validate(self) -> None:
+        if self.teacher_weight < 0:
+            raise ConfigError(f"TrainConfig.teacher_weight must be >= 0, got "
+                              f"{self.teacher_weight}")
         if self.epochs < 1 or self.batch_size < 1 or self.lr <= 0:
             raise ConfigError("TrainConfig: epochs >= 1, batch_size >= 1, lr > 0")
         if not 0.0 <= self.val_fraction < 1.0:

@@ -48,6 +48,7 @@ class LossOutput:
     terms: dict[str, float]  # logged loss terms (detached)
     quality: torch.Tensor  # (B, S) predicted success probabilities ...
     target: torch.Tensor  # (B, S) ... and their 0/1 labels, for train accuracy
+    planes: torch.Tensor | None = None  # the batch's feature planes (for distillation)
 
 
 @dataclass
@@ -158,7 +159,8 @@ class GraspModel(nn.Module):
 
     def _rows(self, batch: dict[str, torch.Tensor], with_occ: bool = True):
         """Encode the batch and flatten its grasps to rows: (per-grasp tensors (R, ...),
-        plane features (R, F), occupancy loss of each row's item (R,) or None).
+        plane features (R, F), occupancy loss of each row's item (R,) or None, the feature
+        planes).
 
         An item holds one grasp (`pos` (B, 3)) or G grasps of one scene (`pos` (B, G, 3),
         every per-grasp tensor with the same extra dim), so that one encoder pass serves G
@@ -178,7 +180,7 @@ class GraspModel(nn.Module):
         if with_occ:
             occ = occupancy_bce(self.occupancy_logits(planes, batch["occ_points"]),
                                 batch["occ_labels"]).repeat_interleave(g)
-        return rows, feats, occ
+        return rows, feats, occ, planes
 
     def loss(self, batch: dict[str, torch.Tensor], gen: torch.Generator | None) -> LossOutput:
         raise NotImplementedError
@@ -256,7 +258,7 @@ class Giga(GraspModel):
         return q, r, w
 
     def loss(self, batch, gen):
-        b, feats, occ = self._rows(batch)
+        b, feats, occ, planes = self._rows(batch)
         q_logit, rot, width = self._heads(b["pos"], feats)
         y = b["label"].float()
         l_qual = F.binary_cross_entropy_with_logits(q_logit, y, reduction="none")
@@ -272,10 +274,10 @@ class Giga(GraspModel):
                      loss_rot=_item((y * l_rot).sum() / y.sum().clamp(min=1)),
                      loss_occ=_item(occ.mean()))
         return LossOutput(loss, terms, torch.sigmoid(q_logit.detach()).unsqueeze(1),
-                          y.unsqueeze(1))
+                          y.unsqueeze(1), planes)
 
     def eval_quality(self, batch, gen):
-        b, feats, _ = self._rows(batch, with_occ=False)
+        b, feats, _, _ = self._rows(batch, with_occ=False)
         q = torch.sigmoid(self.qual_decoder(b["pos"], feats).squeeze(-1))
         return q.unsqueeze(1), b["label"].float().unsqueeze(1)
 
@@ -385,7 +387,7 @@ class VGiga(_LatentGrasp):
         return mu, logvar, self._decode(pos, feats, z)
 
     def loss(self, batch, gen):
-        b, feats, occ = self._rows(batch)
+        b, feats, occ, planes = self._rows(batch)
         s = self.cfg.train_samples
         mu, logvar, (q_logit, rot, width) = self._forward_samples(b["pos"], feats, s, gen)
         y = b["label"].float()
@@ -404,10 +406,10 @@ class VGiga(_LatentGrasp):
                      loss_rot=_item((y * l_rot).sum() / y.sum().clamp(min=1)),
                      loss_occ=_item(occ.mean()), loss_kl=_item(kl.mean()))
         return LossOutput(loss, terms, torch.sigmoid(q_logit.detach()),
-                          y.unsqueeze(1).expand(-1, s))
+                          y.unsqueeze(1).expand(-1, s), planes)
 
     def eval_quality(self, batch, gen):
-        b, feats, _ = self._rows(batch, with_occ=False)
+        b, feats, _, _ = self._rows(batch, with_occ=False)
         s = self.cfg.train_samples
         _, _, (q_logit, _, _) = self._forward_samples(b["pos"], feats, s, gen)
         return torch.sigmoid(q_logit), b["label"].float().unsqueeze(1).expand(-1, s)
@@ -464,7 +466,7 @@ class VGigaCvae(_LatentGrasp):
         return _split_stats(self.prior_encoder(points, feats))
 
     def loss(self, batch, gen):
-        b, feats, occ = self._rows(batch)
+        b, feats, occ, planes = self._rows(batch)
         pos = b["pos"]
         yaw_rot = b["yaw_rotations"]  # (R, K, 2, 4)
         success = b["yaw_success"].float()  # (R, K)
@@ -499,7 +501,7 @@ class VGigaCvae(_LatentGrasp):
         terms.update(loss_all=_item(loss), loss_qual=_item(l_qual.mean()),
                      loss_rot=_item(l_rot.mean()), loss_occ=_item(occ.mean()),
                      loss_kl=_item(kl.mean()))
-        return LossOutput(loss, terms, torch.sigmoid(q_logit.detach()), success)
+        return LossOutput(loss, terms, torch.sigmoid(q_logit.detach()), success, planes)
 
     def _prior_sample_loss(self, pos, feats, yaw_rot, success, gen) -> torch.Tensor:
         """Losses (R,) on prior samples -- what inference returns.
@@ -530,7 +532,7 @@ class VGigaCvae(_LatentGrasp):
 
     def eval_quality(self, batch, gen):
         """Point-level: the best of n prior samples vs 'some yaw succeeded' (the label)."""
-        b, feats, _ = self._rows(batch, with_occ=False)
+        b, feats, _, _ = self._rows(batch, with_occ=False)
         out = self.sample_grasps(b["pos"], feats, self.cfg.train_samples, 1.0, gen,
                                  factored=False)
         return out.quality.max(dim=1, keepdim=True).values, b["label"].float().unsqueeze(1)

@@ -225,6 +225,8 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False,
     # everything that can refuse the run runs before the run directory is written
     device = pick_device(cfg.device)
     arrays = read_dataset(Path(cfg.dataset), cfg.selection)
+    teacher, teacher_card = (_load_teacher(Path(cfg.teacher), cfg.model, device)
+                             if cfg.teacher else (None, None))
     if resume:
         _check_same_data(out, arrays.manifest, cfg.dataset)
         if cfg.epochs == done:
@@ -276,11 +278,14 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False,
         c: dict[str, Any] = {
             "training_data": data_card,
             "train_config": dict(to_dict(cfg), dataset=data_card["dataset"],
-                                 init=init_card["model"] if init_card else None),
+                                 init=init_card["model"] if init_card else None,
+                                 teacher=teacher_card["model"] if teacher_card else None),
             "metrics": {"epoch": row["epoch"], **{k: v for k, v in row.items()
                                                  if k != "epoch"}, "best_val_acc": best_acc}}
         if init_card:
             c["initialised_from"] = init_card
+        if teacher_card:
+            c["encoder_distilled_from"] = teacher_card
         return c
 
     pin = device.type == "cuda"
@@ -319,8 +324,14 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False,
                 break
             batch = _to(batch, device)
             res = model.loss(batch, gen)
+            loss = res.loss
+            if teacher is not None:
+                d = distill_loss(res.planes, teacher, batch["tsdf"])
+                loss = loss + cfg.teacher_weight * d
+                res.terms["loss_distill"] = float(d.detach())
+                res.terms["loss_all"] = float(loss.detach())
             opt.zero_grad(set_to_none=True)
-            res.loss.backward()
+            loss.backward()
             opt.step()
             conf.add(res.quality, res.target)
             for k, v in res.terms.items():
@@ -370,6 +381,38 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False,
 INIT = "init.json"
 
 
+def distill_loss(planes: torch.Tensor | None, teacher: torch.nn.Module,
+                 tsdf: torch.Tensor) -> torch.Tensor:
+    """Mean squared difference of the student's feature planes from the frozen teacher
+    encoder's on the same (augmented) TSDFs, over the teacher planes' mean square (1 for
+    planes of zeros, 0 for a perfect copy)."""
+    if planes is None:
+        raise ValueError("this model's loss does not hand out its feature planes")
+    with torch.no_grad():
+        target = teacher(tsdf)
+    return (planes - target).square().mean() / target.square().mean().clamp(min=1e-8)
+
+
+def _load_teacher(src: Path, student: ModelConfig, device: torch.device):
+    """The frozen encoder of model version `src` and its provenance for the cards."""
+    from vgiga.checkpoint import CheckpointError, load_model_version
+
+    try:
+        version = load_model_version(src)
+    except CheckpointError as exc:
+        raise ConfigError(f"--teacher: {exc}") from exc
+    t_cfg, s_cfg = version.model.cfg, student
+    if t_cfg.c_dim != s_cfg.c_dim:
+        raise ConfigError(f"--teacher {src}: its planes have {t_cfg.c_dim} channels, this "
+                          f"run's model {s_cfg.c_dim} (c_dim must match)")
+    encoder = version.model.encoder.to(device).eval()
+    for p in encoder.parameters():
+        p.requires_grad_(False)
+    card = {"model": f"{version.name}/{version.version}", "sha256": version.digest,
+            "unet_start_filters": t_cfg.unet_start_filters}
+    return encoder, card
+
+
 def _check_same_data(out: Path, manifest: dict, dataset: str) -> None:
     """On resume: the dataset (wherever it lies now) is the one the run trained on, by
     the manifest recorded in its last checkpoint's card."""
@@ -395,7 +438,9 @@ def resume_config(args: Any, saved: TrainConfig) -> TrainConfig:
     given = {"batch_size": args.batch_size, "lr": args.lr, "seed": args.seed,
              "val_fraction": args.val_fraction, "selection": args.selection,
              "max_steps_per_epoch": args.max_steps_per_epoch,
-             "grasps_per_item": args.grasps_per_item}
+             "grasps_per_item": args.grasps_per_item,
+             "teacher": getattr(args, "teacher", None),
+             "teacher_weight": getattr(args, "teacher_weight", None)}
     differ = [f"--{k.replace('_', '-')} {v!r} (the run has {getattr(saved, k)!r})"
               for k, v in given.items() if v is not None and v != getattr(saved, k)]
     if args.model != saved.model.name:
@@ -497,7 +542,9 @@ def build_train_config(args: Any) -> TrainConfig:
               "seed": args.seed, "val_fraction": args.val_fraction,
               "selection": args.selection, "device": args.device,
               "max_steps_per_epoch": args.max_steps_per_epoch,
-              "grasps_per_item": args.grasps_per_item, "init": init}
+              "grasps_per_item": args.grasps_per_item, "init": init,
+              "teacher": getattr(args, "teacher", None),
+              "teacher_weight": getattr(args, "teacher_weight", None)}
     cfg = dataclasses.replace(base, **{k: v for k, v in fields.items() if v is not None},
                               augment=bool(args.augment))
     cfg.validate()

@@ -327,3 +327,36 @@ def test_validation_scores_every_point_once(tiny_dataset, tmp_path, model):
     with open(out / "metrics.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert {int(r["val_points"]) for r in rows} == {len(val_rows)}
+
+
+def test_train_distils_the_encoder_from_a_teacher(tiny_dataset, tmp_path, capsys):
+    """--teacher: the normalised plane distance to a frozen teacher encoder joins the
+    loss (logged, falling), the cards name the teacher (no machine path), resume keeps
+    it, and a teacher whose planes do not match is refused before anything is written."""
+    from vgiga.checkpoint import save_random_checkpoint
+
+    teacher = save_random_checkpoint(tmp_path / "models" / "big" / "1", "vgiga", seed=3,
+                                     c_dim=8, unet_start_filters=16, hidden=16)
+    out = tmp_path / "run"
+    assert _train(tiny_dataset, out, "--epochs", "1", "--teacher", str(teacher),
+                  "--lr", "3e-3") == 0
+    assert _train(tiny_dataset, out, "--epochs", "4", "--resume") == 0
+    with open(out / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    distill = [float(r["train_loss_distill"]) for r in rows]
+    assert distill[-1] < 0.7 * distill[0], distill
+    card = json.loads((out / "last" / "model_card.json").read_text())
+    assert card["encoder_distilled_from"]["model"] == "big/1"
+    assert card["encoder_distilled_from"]["sha256"] == load_model_version(teacher).digest
+    assert card["train_config"]["teacher"] == "big/1"
+    assert str(tmp_path) not in json.dumps(card)
+    assert json.loads((out / "train_config.json").read_text())["teacher"] == str(teacher)
+
+    capsys.readouterr()
+    other = save_random_checkpoint(tmp_path / "models" / "wide" / "1", "vgiga", seed=3,
+                                   c_dim=16, unet_start_filters=8, hidden=16)
+    assert _train(tiny_dataset, tmp_path / "no", "--teacher", str(other)) == 2
+    assert "planes have 16 channels, this run's model 8" in capsys.readouterr().err
+    assert _train(tiny_dataset, tmp_path / "no", "--teacher", str(tmp_path / "none")) == 2
+    assert "--teacher" in capsys.readouterr().err
+    assert not (tmp_path / "no").exists()
