@@ -44,6 +44,7 @@ from vgiga.models import (
     build_model,
     default_config,
     model_class,
+    shape_departures,
 )
 
 FORMAT = "vgiga-model"
@@ -160,7 +161,8 @@ def export_model(model: GraspModel, config: CheckpointConfig, out_dir: Path,
             "predicts_width": config.model.predict_width, "stochastic": cls.stochastic,
             "code_version": vgiga.__version__,
             "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "departures_from_paper": [*ENCODER_NOTES, *cls.departures],
+            "departures_from_paper": [*ENCODER_NOTES, *cls.departures,
+                                      *shape_departures(config.model)],
             "val_acc_definition": cls.val_acc_definition,
         }
         full.update(card or {})

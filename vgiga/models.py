@@ -74,6 +74,27 @@ ENCODER_NOTES = (
 )
 
 
+def shape_departures(cfg: ModelConfig) -> list[str]:
+    """Model-card lines for shapes that differ from GIGA's (facts §4) and the paper's
+    defaults, which the registered defaults follow."""
+    base = ModelConfig()
+    out = []
+    if cfg.unet_start_filters != base.unet_start_filters:
+        out.append(f"U-Net start filters {cfg.unet_start_filters} (GIGA: "
+                   f"{base.unet_start_filters}): a narrower encoder, for the CPU latency "
+                   "target (docs/model_core.md, 'Fast shapes').")
+    if cfg.n_blocks != base.n_blocks:
+        out.append(f"Decoders of {cfg.n_blocks} residual blocks (GIGA: {base.n_blocks}).")
+    if cfg.latent_dim != base.latent_dim:
+        out.append(f"Latent size {cfg.latent_dim} (paper default: {base.latent_dim}).")
+    if cfg.latent_block > 0:
+        out.append(f"z enters the grasp decoder before block {cfg.latent_block + 1} of "
+                   f"{cfg.n_blocks} (the paper gives no layer shapes): the blocks before it "
+                   "see the centre and its features only, and inference computes them once "
+                   "per centre instead of once per sample.")
+    return out
+
+
 def register(cls: type[GraspModel]) -> type[GraspModel]:
     MODELS[cls.registry_name] = cls
     return cls

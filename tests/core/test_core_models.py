@@ -218,3 +218,18 @@ def test_grouped_items_give_the_same_loss_as_single_items(tiny_dataset):
     assert len(ds) == 4 * 5  # 24 points per scene -> 5 groups of 5 (one filled up)
     assert set(np.concatenate(ds.groups)) == set(range(arrays.label.size))
     assert all(len(set(arrays.grasp_scene[g])) == 1 for g in ds.groups)
+
+
+def test_model_card_names_shapes_that_depart_from_giga_and_the_paper(tmp_path):
+    import json
+
+    from vgiga.checkpoint import CARD_JSON, save_random_checkpoint
+
+    fast = save_random_checkpoint(tmp_path / "f" / "1", "vgiga-cvae", **FAST)
+    lines = json.loads((fast / CARD_JSON).read_text())["departures_from_paper"]
+    for says in ("U-Net start filters 16 (GIGA: 32)", "3 residual blocks (GIGA: 5)",
+                 "Latent size 16 (paper default: 64)", "before block 3 of 3"):
+        assert any(says in line for line in lines), says
+    default = save_random_checkpoint(tmp_path / "d" / "1", "vgiga-cvae")
+    text = (default / CARD_JSON).read_text()
+    assert "U-Net start filters" not in text and "Latent size" not in text
