@@ -99,3 +99,25 @@ for kind in pile packed; do
   vgiga diversity --server http://127.0.0.1:8765 --scene "$kind" --model vgiga-cvae-uncal \
       --min-quality 0.25 --temperatures --scenes 4 --out "$RUNS/div-$kind-cvae025"
 done
+
+# 7. vgiga-cvae-fast version 1, the fast shapes (docs/model_core.md, "Fast shapes"): a
+#    narrower U-Net (16 start filters), 16-d latent, 3 decoder blocks with z entering the
+#    last; trained from scratch on the first 290 pile and 313 packed scenes of seed 9 (the
+#    generation of pile9/packed9 was stopped there for time: the same scenes as the first
+#    ones of the full run, scenes are seeded by index), calibrated on its own validation
+#    split. The run with the encoder distilled from version 4 (--teacher) is the ablation
+#    of docs/results.md; the plain run is shipped (better calibrated validation figures).
+vgiga generate --scene pile   --grasps 34800 --seed 9 --workers 2 --out "$DATA/pile9s"
+vgiga generate --scene packed --grasps 37560 --seed 9 --workers 2 --out "$DATA/packed9s"
+for d in pile9s packed9s; do vgiga balance "$DATA/$d"; done
+python scripts/merge_datasets.py --out "$DATA/mixed9s" pile9="$DATA/pile9s" packed9="$DATA/packed9s"
+FAST="--set unet_start_filters=16 --set latent_dim=16 --set n_blocks=3 --set latent_block=2"
+for run in plain distil; do
+  extra=""; [ "$run" = distil ] && extra="--teacher models/vgiga-cvae/4"
+  # shellcheck disable=SC2086
+  vgiga train --dataset "$DATA/mixed9s" --selection balanced --model vgiga-cvae \
+      --out "$RUNS/fast-$run" --epochs 10 --batch-size 2 --grasps-per-item 32 --lr 5e-4 \
+      --augment --seed 0 $FAST $extra
+done
+rm -rf models/vgiga-cvae-fast/1
+vgiga calibrate "$RUNS/fast-plain/best" --dataset "$DATA/mixed9s" --out models/vgiga-cvae-fast/1

@@ -39,7 +39,7 @@ def versions(tmp_path_factory):
     """Random checkpoints with decoders perturbed so that every layer (and z) matters."""
     root = tmp_path_factory.mktemp("models")
     out = {}
-    # "vgiga-cvae-fast": the shapes of models/vgiga-cvae/5 (z enters the last block)
+    # "vgiga-cvae-fast": the shapes of models/vgiga-cvae-fast/1 (z enters the last block)
     fast = {"unet_start_filters": 16, "latent_dim": 16, "n_blocks": 3, "latent_block": 2}
     for key_name, name, shapes in (("giga", "giga", {}), ("vgiga", "vgiga", {}),
                                    ("vgiga-cvae", "vgiga-cvae", {}),
