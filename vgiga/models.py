@@ -167,8 +167,9 @@ class GraspModel(nn.Module):
     def predicts_width(self) -> bool:
         return self.cfg.predict_width
 
-    def _decoder(self, out_dim: int, z_dim: int = 0) -> LocalDecoder:
-        return LocalDecoder(self.feat_dim, self.cfg.hidden, self.cfg.n_blocks, out_dim, z_dim)
+    def _decoder(self, out_dim: int, z_dim: int = 0, z_block: int = 0) -> LocalDecoder:
+        return LocalDecoder(self.feat_dim, self.cfg.hidden, self.cfg.n_blocks, out_dim, z_dim,
+                            z_block)
 
     def encode(self, tsdf: torch.Tensor) -> torch.Tensor:
         """(B, R, R, R) wire-encoded TSDF -> planes (3, B, C, R, R)."""
@@ -318,8 +319,8 @@ class _LatentGrasp(GraspModel):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__(cfg)
         self.out_dim = 5 + int(cfg.predict_width)
-        self.grasp_decoder = LocalDecoder(self.feat_dim, cfg.hidden, cfg.n_blocks,
-                                          self.out_dim, cfg.latent_dim, cfg.latent_block)
+        self.grasp_decoder = self._decoder(self.out_dim, z_dim=cfg.latent_dim,
+                                           z_block=cfg.latent_block)
 
     def _split_out(self, out: torch.Tensor):
         q = out[..., 0]
