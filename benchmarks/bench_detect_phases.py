@@ -8,10 +8,12 @@ single-threaded numpy post-processing alone takes 3.5 ms in one minute and 7 ms 
 next), so one `bench_detect.py` run measures one phase. This runs `bench_detect.py
 --samples 10` in a fresh process every `--every` seconds for `--minutes`, appends each
 run's figures to the JSON-lines `--log` (an interrupted run loses nothing: rerun with the
-same log and it carries on counting), and prints one line per run and a summary over all
-runs in the log: the median and range of the factored path's p50, how many runs meet
-`--target-ms` (issue 4: n = 10 p50 <= 60 ms), and the factored / straightforward ratio
-(both measured interleaved in each run, so the ratio is the phase-independent figure).
+same log and it carries on counting), and prints one line per run and a summary over the
+runs in the log of the same model version, thread count and CPU (other runs in a shared
+log are left out of it, and the summary says how many): the median and range of the
+factored path's p50, how many runs meet `--target-ms` (issue 4: n = 10 p50 <= 60 ms),
+and the factored / straightforward ratio (both measured interleaved in each run, so the
+ratio is the phase-independent figure).
 """
 
 from __future__ import annotations
@@ -55,6 +57,13 @@ def summary(runs: list[dict], target: float) -> str:
             f"run: {same}")
 
 
+def same_setup(run: dict, model: str, threads: int, peak: float) -> bool:
+    """Whether a logged run measured this model version with these threads on this CPU
+    (the nominal peak stands for the CPU: cores x clock x FLOPs per cycle)."""
+    return (run.get("model") == model and run.get("threads") == threads
+            and abs(float(run.get("peak_gflops", -1.0)) - peak) < 1e-6 * max(peak, 1.0))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--model", type=Path, default=Path("models/vgiga-cvae/4"))
@@ -81,8 +90,12 @@ def main() -> int:
         if time.time() + args.every > end:
             break
         time.sleep(max(0.0, start + args.every - time.time()))
-    runs = [json.loads(line) for line in args.log.read_text().splitlines() if line.strip()]
-    print(summary(runs, args.target_ms))
+    logged = [json.loads(line) for line in args.log.read_text().splitlines() if line.strip()]
+    runs = [r for r in logged if same_setup(r, run["model"], run["threads"], run["peak_gflops"])]
+    if len(runs) < len(logged):
+        print(f"({len(logged) - len(runs)} runs in {args.log} of another model, thread count "
+              "or CPU are left out)")
+    print(f"{run['model']}, {run['threads']} threads: " + summary(runs, args.target_ms))
     return 0
 
 
