@@ -32,7 +32,11 @@ from vgiga_proto import grid
 GRASP_KEYS = ("pos", "label", "rotations", "width", "yaw_rotations", "yaw_success",
               "yaw_width")
 LOGVAR_RANGE = (-10.0, 6.0)  # keeps exp(logvar) finite early in training
-CHUNK_ROWS = 4096  # samples per block of the factored sampling (activations stay in L2)
+# Samples per block of the factored sampling: small enough that a block's activations
+# (3 x rows x hidden floats, 3 MiB) stay in cache, large enough that the ~30 small ops per
+# block are not dominated by their fixed cost (8192 vs 4096: the per-sample stage 12-19 %
+# faster on the Zen 3 VM, `benchmarks/bench_decode_stages.py --chunk-rows 4096 8192`).
+CHUNK_ROWS = 8192
 
 
 class UnknownModelError(KeyError):
