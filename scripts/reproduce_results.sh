@@ -121,3 +121,25 @@ for run in plain distil; do
 done
 rm -rf models/vgiga-cvae-fast/1
 vgiga calibrate "$RUNS/fast-plain/best" --dataset "$DATA/mixed9s" --out models/vgiga-cvae-fast/1
+
+# 8. A second fast run (not shipped; docs/results.md, "A second fast run on more data"):
+#    the shapes and recipe of step 7, from scratch on all of seed 9 (pile9 / packed9 of
+#    step 4, 400 scenes each: 1.31x version 1's balanced points). One run, two threads.
+python scripts/merge_datasets.py --out "$DATA/mixed9f" pile9="$DATA/pile9" \
+    packed9="$DATA/packed9"
+# shellcheck disable=SC2086
+vgiga train --dataset "$DATA/mixed9f" --selection balanced --model vgiga-cvae \
+    --out "$RUNS/fast2" --epochs 10 --batch-size 2 --grasps-per-item 32 --lr 5e-4 \
+    --augment --seed 0 $FAST
+rm -rf "$RUNS/eval-repo2" && cp -r models "$RUNS/eval-repo2"
+vgiga calibrate "$RUNS/fast2/best" --dataset "$DATA/mixed9f" \
+    --out "$RUNS/eval-repo2/vgiga-cvae-fast/2"
+vgiga serve --models "$RUNS/eval-repo2" --host 127.0.0.1 --http-port 8775 --grpc-port 8776 &
+SERVER2=$!
+sleep 20
+for kind in packed pile; do
+  vgiga evaluate --server http://127.0.0.1:8775 --scene "$kind" --rounds "$ROUNDS" \
+      --seeds 0 1 2 3 4 --model vgiga-cvae-fast:2 --model vgiga-cvae-fast:1 --workers 2 \
+      --out "$RUNS/eval2-$kind"
+done
+kill $SERVER2
