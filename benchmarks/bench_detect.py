@@ -55,8 +55,9 @@ def _addmm_inplace_flops(self_shape, a_shape, b_shape, *args, **kwargs) -> int:
 INPLACE_MM = {torch.ops.aten.addmm_: _addmm_inplace_flops}
 
 
-def cpu_peak_gflops(threads: int) -> tuple[float, str]:
-    flags, mhz, vendor, family, model = "", 0.0, "", -1, -1
+def _cpuinfo() -> tuple[str, float, str, int, int, str]:
+    """flags, clock (MHz), vendor, family, model and model name of the first CPU."""
+    flags, mhz, vendor, family, model, name = "", 0.0, "", -1, -1, ""
     with open("/proc/cpuinfo") as f:
         for line in f:
             key, _, value = (part.strip() for part in line.partition(":"))
@@ -70,6 +71,21 @@ def cpu_peak_gflops(threads: int) -> tuple[float, str]:
                 family = int(value)
             elif key == "model" and model < 0:
                 model = int(value)
+            elif key == "model name" and not name:
+                name = value
+    return flags, mhz, vendor, family, model, name
+
+
+def cpu_identity() -> str:
+    """The CPU as a stable string (not the clock, which can move): vendor, family, model,
+    model name, and whether it has AVX-512."""
+    flags, _, vendor, family, model, name = _cpuinfo()
+    avx512 = " avx512f" if "avx512f" in flags.split() else ""
+    return f"{vendor} family {family} model {model} ({name}){avx512}"
+
+
+def cpu_peak_gflops(threads: int) -> tuple[float, str]:
+    flags, mhz, vendor, family, model, _ = _cpuinfo()
     # FP32 FLOP per cycle and core: two FMA units of the widest vector length. AMD's Zen 1
     # and Zen+ (family 23, models below 0x30) run AVX2 on 128-bit units: half the rate.
     per_cycle = 64 if "avx512f" in flags else 32 if "avx2" in flags else 8
@@ -121,9 +137,11 @@ def main() -> int:
     print(f"model {m.name}/{m.version} ({m.card.get('model')}), torch {torch.__version__}, "
           f"{args.threads} threads, {len(index)} grasp centres in the band")
     sgemm = measured_sgemm_gflops()
-    print(f"CPU peak {peak:.0f} GFLOP/s ({peak_desc}); measured sgemm {sgemm:.0f} GFLOP/s")
+    print(f"CPU {cpu_identity()}: peak {peak:.0f} GFLOP/s ({peak_desc}); measured sgemm "
+          f"{sgemm:.0f} GFLOP/s")
     report: dict[str, object] = {
-        "model": f"{m.name}/{m.version}", "threads": args.threads, "centres": len(index),
+        "model": f"{m.name}/{m.version}", "threads": args.threads, "cpu": cpu_identity(),
+        "centres": len(index),
         "sgemm_gflops": sgemm, "peak_gflops": peak, "time": time.time(), "rows": []}
     print("C allocator keeps freed memory (vgiga.inference.retain_freed_memory): "
           f"{'on' if retain_freed_memory() else 'off'}")

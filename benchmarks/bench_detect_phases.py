@@ -57,11 +57,11 @@ def summary(runs: list[dict], target: float) -> str:
             f"run: {same}")
 
 
-def same_setup(run: dict, model: str, threads: int, peak: float) -> bool:
-    """Whether a logged run measured this model version with these threads on this CPU
-    (the nominal peak stands for the CPU: cores x clock x FLOPs per cycle)."""
-    return (run.get("model") == model and run.get("threads") == threads
-            and abs(float(run.get("peak_gflops", -1.0)) - peak) < 1e-6 * max(peak, 1.0))
+def same_setup(run: dict, like: dict) -> bool:
+    """Whether a logged run measured the model version of `like` with its thread count on
+    its CPU (`bench_detect.py`'s "cpu": vendor, family, model and name, not the clock;
+    runs logged before that field are not counted)."""
+    return all(run.get(k) == like[k] for k in ("model", "threads", "cpu"))
 
 
 def main() -> int:
@@ -91,7 +91,7 @@ def main() -> int:
             break
         time.sleep(max(0.0, start + args.every - time.time()))
     logged = [json.loads(line) for line in args.log.read_text().splitlines() if line.strip()]
-    runs = [r for r in logged if same_setup(r, run["model"], run["threads"], run["peak_gflops"])]
+    runs = [r for r in logged if same_setup(r, run)]
     if len(runs) < len(logged):
         print(f"({len(logged) - len(runs)} runs in {args.log} of another model, thread count "
               "or CPU are left out)")
