@@ -143,3 +143,21 @@ for kind in packed pile; do
       --out "$RUNS/eval2-$kind"
 done
 kill $SERVER2
+
+# 9. Shapes ablation (not shipped; docs/results.md): version 4's shapes, the data and
+#    recipe of step 8.
+vgiga train --dataset "$DATA/mixed9f" --selection balanced --model vgiga-cvae \
+    --out "$RUNS/gshape" --epochs 10 --batch-size 2 --grasps-per-item 32 --lr 5e-4 \
+    --augment --seed 0
+rm -rf "$RUNS/eval-repo3" && mkdir -p "$RUNS/eval-repo3"
+echo vgiga-cvae-g9f > "$RUNS/eval-repo3/default"
+vgiga calibrate "$RUNS/gshape/best" --dataset "$DATA/mixed9f" \
+    --out "$RUNS/eval-repo3/vgiga-cvae-g9f/1"
+vgiga serve --models "$RUNS/eval-repo3" --host 127.0.0.1 --http-port 8785 --grpc-port 8786 &
+SERVER3=$!
+sleep 20
+for kind in packed pile; do
+  vgiga evaluate --server http://127.0.0.1:8785 --scene "$kind" --rounds "$ROUNDS" \
+      --seeds 0 1 2 3 4 --model vgiga-cvae-g9f:1 --workers 2 --out "$RUNS/eval3-$kind"
+done
+kill $SERVER3
