@@ -122,6 +122,23 @@ done
 rm -rf models/vgiga-cvae-fast/1
 vgiga calibrate "$RUNS/fast-plain/best" --dataset "$DATA/mixed9s" --out models/vgiga-cvae-fast/1
 
+# Serve a repository on PORT (gRPC on PORT + 1) and run the benchmark of step 5 on both
+# scene kinds for the given models: serve_and_evaluate REPO PORT OUT_PREFIX MODEL...
+serve_and_evaluate() {
+  local repo=$1 port=$2 out=$3 models=() pid kind m
+  shift 3
+  for m in "$@"; do models+=(--model "$m"); done
+  vgiga serve --models "$repo" --host 127.0.0.1 --http-port "$port" \
+      --grpc-port $((port + 1)) &
+  pid=$!
+  sleep 20
+  for kind in packed pile; do
+    vgiga evaluate --server "http://127.0.0.1:$port" --scene "$kind" --rounds "$ROUNDS" \
+        --seeds 0 1 2 3 4 "${models[@]}" --workers 2 --out "$out-$kind"
+  done
+  kill "$pid"
+}
+
 # 8. A second fast run (not shipped; docs/results.md, "A second fast run on more data"):
 #    the shapes and recipe of step 7, from scratch on all of seed 9 (pile9 / packed9 of
 #    step 4, 400 scenes each: 1.31x version 1's balanced points). One run, two threads.
@@ -134,15 +151,7 @@ vgiga train --dataset "$DATA/mixed9f" --selection balanced --model vgiga-cvae \
 rm -rf "$RUNS/eval-repo2" && cp -r models "$RUNS/eval-repo2"
 vgiga calibrate "$RUNS/fast2/best" --dataset "$DATA/mixed9f" \
     --out "$RUNS/eval-repo2/vgiga-cvae-fast/2"
-vgiga serve --models "$RUNS/eval-repo2" --host 127.0.0.1 --http-port 8775 --grpc-port 8776 &
-SERVER2=$!
-sleep 20
-for kind in packed pile; do
-  vgiga evaluate --server http://127.0.0.1:8775 --scene "$kind" --rounds "$ROUNDS" \
-      --seeds 0 1 2 3 4 --model vgiga-cvae-fast:2 --model vgiga-cvae-fast:1 --workers 2 \
-      --out "$RUNS/eval2-$kind"
-done
-kill $SERVER2
+serve_and_evaluate "$RUNS/eval-repo2" 8775 "$RUNS/eval2" vgiga-cvae-fast:2 vgiga-cvae-fast:1
 
 # 9. Shapes ablation (not shipped; docs/results.md): version 4's shapes, the data and
 #    recipe of step 8.
@@ -153,11 +162,4 @@ rm -rf "$RUNS/eval-repo3" && mkdir -p "$RUNS/eval-repo3"
 echo vgiga-cvae-g9f > "$RUNS/eval-repo3/default"
 vgiga calibrate "$RUNS/gshape/best" --dataset "$DATA/mixed9f" \
     --out "$RUNS/eval-repo3/vgiga-cvae-g9f/1"
-vgiga serve --models "$RUNS/eval-repo3" --host 127.0.0.1 --http-port 8785 --grpc-port 8786 &
-SERVER3=$!
-sleep 20
-for kind in packed pile; do
-  vgiga evaluate --server http://127.0.0.1:8785 --scene "$kind" --rounds "$ROUNDS" \
-      --seeds 0 1 2 3 4 --model vgiga-cvae-g9f:1 --workers 2 --out "$RUNS/eval3-$kind"
-done
-kill $SERVER3
+serve_and_evaluate "$RUNS/eval-repo3" 8785 "$RUNS/eval3" vgiga-cvae-g9f:1
