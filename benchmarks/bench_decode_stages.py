@@ -38,6 +38,8 @@ def main() -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--chunk-rows", type=int, nargs="+", default=[models.CHUNK_ROWS])
     args = ap.parse_args()
+    if args.repeats < 4:
+        ap.error(f"--repeats must be at least 4 (the first 3 are warm-up), got {args.repeats}")
     torch.set_num_threads(args.threads)
     m = load_model_version(args.model)
     model, cfg = m.model, m.detector.cfg
