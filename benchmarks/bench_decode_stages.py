@@ -74,7 +74,7 @@ def main() -> int:
             with clock("latent stats"):
                 mu, logvar = model._sampling_stats(points, feats)
             with clock("scale"):
-                scale = torch.exp(0.5 * logvar).unsqueeze(1)
+                scale = torch.exp(0.5 * logvar)
             with clock("project"):
                 proj = model.grasp_decoder.project(points, feats, z_mean=mu)
             for rows in args.chunk_rows:
@@ -82,8 +82,8 @@ def main() -> int:
                 with clock(f"per-sample ({rows} rows)"):
                     for a in range(0, len(index), chunk):
                         b = min(len(index), a + chunk)
-                        model.grasp_decoder.run_projected(proj[a:b], scale[a:b] * eps[a:b],
-                                                          out=out[a:b])
+                        model.grasp_decoder.run_projected(proj[:, a:b], eps[a:b],
+                                                          scale[a:b], out=out[a:b])
         ref = model.sample_grasps(points, feats, n, 1.0, None, eps=eps)
         q = torch.sigmoid(model._split_out(out)[0])
         same = torch.allclose(q, ref.quality, atol=1e-5)

@@ -33,10 +33,11 @@ GRASP_KEYS = ("pos", "label", "rotations", "width", "yaw_rotations", "yaw_succes
               "yaw_width")
 LOGVAR_RANGE = (-10.0, 6.0)  # keeps exp(logvar) finite early in training
 # Samples per block of the factored sampling: small enough that a block's activations
-# (3 x rows x hidden floats, 3 MiB) stay in cache, large enough that the ~30 small ops per
-# block are not dominated by their fixed cost (8192 vs 4096: the per-sample stage 12-19 %
-# faster on the Zen 3 VM, `benchmarks/bench_decode_stages.py --chunk-rows 4096 8192`).
-CHUNK_ROWS = 8192
+# (~6 x rows x hidden floats, 12 MiB) stay in the L3 cache and that `cancelled` is asked
+# every few milliseconds, large enough that the ~30 small ops per block are not dominated
+# by their fixed cost (on the Zen 3 VM: 8192 vs 4096 12-19 % faster, 16384 vs 8192 another
+# 4-9 % for both cvae shapes, `benchmarks/bench_decode_stages.py --chunk-rows 8192 16384`).
+CHUNK_ROWS = 16384
 
 
 class UnknownModelError(KeyError):
@@ -357,7 +358,7 @@ class _LatentGrasp(GraspModel):
         # all centres at once: the latent statistics, the decoder's feature projections,
         # and fc_z(mu) (fc_z is linear, so fc_z(mu + s * eps) = fc_z(mu) + fc_z(s * eps)).
         mu, logvar = self._sampling_stats(points, feats)
-        scale = (temperature * torch.exp(0.5 * logvar)).unsqueeze(1)  # (N, 1, L)
+        scale = temperature * torch.exp(0.5 * logvar)  # (N, L)
         proj = self.grasp_decoder.project(points, feats, z_mean=mu)
         out = torch.empty(n, num_samples, self.out_dim, dtype=feats.dtype, device=feats.device)
         # Centre chunks keep each block's activations in the L2 cache; the noise is drawn
@@ -367,7 +368,7 @@ class _LatentGrasp(GraspModel):
             if between_blocks is not None:
                 between_blocks()
             b = min(n, a + chunk)
-            self.grasp_decoder.run_projected(proj[a:b], scale[a:b] * eps[a:b], out=out[a:b])
+            self.grasp_decoder.run_projected(proj[:, a:b], eps[a:b], scale[a:b], out=out[a:b])
         q, r, w = self._split_out(out)
         return GraspSamples(torch.sigmoid(q), r, w)
 

@@ -182,56 +182,66 @@ class LocalDecoder(nn.Module):
 
     def project(self, p: torch.Tensor, c: torch.Tensor,
                 z_mean: torch.Tensor | None = None) -> torch.Tensor:
-        """Latent-independent terms (N, n_blocks - z_block + 1, hidden) for
-        `run_projected`.
+        """Latent-independent terms (n_blocks - z_block + 1, N, hidden) for
+        `run_projected`, term-major (each term's (N, hidden) rows contiguous).
 
-        Row j < n_blocks - z_block is what is added to h before block z_block + j:
+        Term j < n_blocks - z_block is what is added to h before block z_block + j:
         Linear(c) of that block, plus the previous block's output bias (j > 0), plus
         (j = 0) the output of the blocks before z_block (Linear(p) when z_block = 0) and
         Linear_z(z_mean) when a latent mean is given (then `run_projected` takes
-        z - z_mean). The last row is the last block's output bias."""
+        z - z_mean). The last term is the last block's output bias."""
         k0 = self.z_block
         k = len(self.fc_c) - k0
+        n = c.shape[0]
         hidden = self.fc_p.out_features
         h = self.fc_p(p)
         for fc_c, block in zip(self.fc_c[:k0], self.blocks[:k0], strict=True):
             h = block(h + fc_c(c))
-        # one (N, F) x (F, K * H) matmul instead of K thin ones
+        # one (N, F) x (F, K * H) matmul instead of K thin ones, then term-major
         w = torch.cat([fc.weight for fc in self.fc_c[k0:]], dim=0)
         b = torch.cat([fc.bias for fc in self.fc_c[k0:]], dim=0)
-        proj = c.new_empty(c.shape[0], k + 1, hidden)
-        torch.addmm(b, c, w.t(), out=proj[:, :k].view(c.shape[0], k * hidden))
-        proj[:, 0] += h
+        proj = c.new_empty(k + 1, n, hidden)
+        proj[:k] = torch.addmm(b, c, w.t()).view(n, k, hidden).transpose(0, 1)
+        proj[0] += h
         if z_mean is not None:
             assert self.fc_z is not None
-            proj[:, 0].addmm_(z_mean, self.fc_z.weight.t())
+            proj[0].addmm_(z_mean, self.fc_z.weight.t())
         if k > 1:
-            proj[:, 1:k] += torch.stack([blk.fc1.bias for blk in self.blocks[k0:-1]])
-        proj[:, k] = self.blocks[-1].fc1.bias
+            proj[1:k] += torch.stack([blk.fc1.bias for blk in self.blocks[k0:-1]]).unsqueeze(1)
+        proj[k] = self.blocks[-1].fc1.bias
         return proj
 
-    def run_projected(self, proj: torch.Tensor, z: torch.Tensor,
+    def run_projected(self, proj: torch.Tensor, eps: torch.Tensor, scale: torch.Tensor,
                       out: torch.Tensor | None = None) -> torch.Tensor:
-        """Evaluate (N, S) latent inputs z (N, S, latent) against `project`'s rows
-        -> (N, S, out_dim). The same maths as `forward` with p and c repeated S times,
-        with the per-point terms added once per block and the matmuls done in place."""
-        n, s, _ = z.shape
+        """Evaluate the latent inputs z = scale * eps, eps (N, S, latent) and scale (N,
+        latent) per point, against `project`'s terms (K + 1, N, hidden) -> (N, S, out_dim).
+
+        The same maths as `forward` with p and c repeated S times. Inside, the rows are
+        sample-major, (S, N, hidden): adding a point's term to its S rows is then one
+        broadcast over the outermost dimension (a contiguous N x hidden inner loop; the
+        point-major broadcast ran 32 floats per inner loop, 4x slower), the matmuls are
+        the same, done in place, and so are the results (the rows' order does not change
+        any row's arithmetic)."""
+        n, s, latent = eps.shape
         hidden = proj.shape[-1]
         assert self.fc_z is not None
-        flat = torch.mm(z.reshape(n * s, z.shape[-1]), self.fc_z.weight.t())
-        h = flat.view(n, s, hidden)
+        zs = eps.new_empty(s, n, latent)
+        torch.mul(eps.transpose(0, 1), scale.unsqueeze(0), out=zs)
+        flat = torch.mm(zs.view(s * n, latent), self.fc_z.weight.t())
+        h = flat.view(s, n * hidden)
         relu_buf = torch.empty_like(flat)
         mid = torch.empty_like(flat)
         for j, block in enumerate(self.blocks[self.z_block:]):
-            h += proj[:, j : j + 1]
+            h += proj[j].reshape(1, n * hidden)
             torch.clamp_min(flat, 0.0, out=relu_buf)
             torch.addmm(block.fc0.bias, relu_buf, block.fc0.weight.t(), out=mid)
             mid.relu_()
             flat.addmm_(mid, block.fc1.weight.t())
-        h += proj[:, -1:]
+        h += proj[-1].reshape(1, n * hidden)
         flat.relu_()
+        res = torch.addmm(self.fc_out.bias, flat, self.fc_out.weight.t())
+        res = res.view(s, n, self.fc_out.out_features).transpose(0, 1)
         if out is None:
-            out = flat.new_empty(n, s, self.fc_out.out_features)
-        torch.addmm(self.fc_out.bias, flat, self.fc_out.weight.t(),
-                    out=out.view(n * s, self.fc_out.out_features))
+            return res.contiguous()
+        out.copy_(res)
         return out
