@@ -77,7 +77,7 @@ def main() -> int:
         planes = model.encode(torch.from_numpy(values[None]))
         feats = inference.gather_features(planes, 0, torch.from_numpy(index.astype(np.int64)))
         points = torch.from_numpy(inference.centre_points(index))
-        eps = inference.latent_noise(0, index, s, model.cfg.latent_dim).dense()
+        eps = inference.parallel_normal((len(index), s, model.cfg.latent_dim), 0)
         mu, logvar = model._sampling_stats(points, feats)
         scale = torch.exp(0.5 * logvar)
         terms = dec.project(points, feats, z_mean=mu)  # (K + 1, N, H)
@@ -96,8 +96,7 @@ def main() -> int:
             c = max(64, rows // s)
             for a in range(0, n, c):
                 b = min(n, a + c)
-                dec.run_projected(terms[:, a:b], eps[a:b].transpose(0, 1), scale[a:b],
-                                  out=outs[rows][a:b])
+                dec.run_projected(terms[:, a:b], eps[a:b], scale[a:b], out=outs[rows][a:b])
 
         variants = {f"point-major {args.chunk_rows[0]}": run_pm}
         for rows in args.chunk_rows:

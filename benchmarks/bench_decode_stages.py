@@ -5,9 +5,9 @@
 
 `bench_detect.py` prints four stages (encode, mask, decode, post-processing). This splits
 the decode of a latent model the way `_LatentGrasp.sample_grasps` runs it, on the built-in
-two-box scene: band mask, encoder, plane-feature gather, latent noise
-(`inference.latent_noise`: the pool and the rows), latent statistics (the prior), the
-per-centre projections, and the per-sample blocks, the last once per `--chunk-rows` value
+two-box scene: band mask, encoder, plane-feature gather, latent noise (the detector's
+noise pool, into a kept buffer), latent statistics (the prior), the per-centre
+projections, and the per-sample blocks, the last once per `--chunk-rows` value
 (samples per block of the per-sample loop, `vgiga.models.CHUNK_ROWS`), interleaved so
 that every value sees the same phases of the machine. Prints the median of each stage
 (the first three repeats are warm-up) and checks that the stages give the samples
@@ -58,6 +58,7 @@ def main() -> int:
 
     with torch.inference_mode():
         index = np.argwhere(inference.centre_mask(values, cfg))
+        buf = torch.empty(len(index), n, latent)
         out = torch.empty(len(index), n, model.out_dim)
         for _ in range(args.repeats):
             with clock("band mask"):
@@ -69,7 +70,7 @@ def main() -> int:
                                                   torch.from_numpy(index.astype(np.int64)))
             points = torch.from_numpy(inference.centre_points(index))
             with clock("noise"):
-                eps = inference.latent_noise(0, index, n, latent)
+                eps = inference.parallel_normal(tuple(buf.shape), 0, out=buf)
             with clock("latent stats"):
                 mu, logvar = model._sampling_stats(points, feats)
             with clock("scale"):
@@ -81,8 +82,7 @@ def main() -> int:
                 with clock(f"per-sample ({rows} rows)"):
                     for a in range(0, len(index), chunk):
                         b = min(len(index), a + chunk)
-                        model.grasp_decoder.run_projected(proj[:, a:b],
-                                                          eps.sample_major(a, b),
+                        model.grasp_decoder.run_projected(proj[:, a:b], eps[a:b],
                                                           scale[a:b], out=out[a:b])
         ref = model.sample_grasps(points, feats, n, 1.0, None, eps=eps)
         q = torch.sigmoid(model._split_out(out)[0])

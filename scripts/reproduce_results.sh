@@ -163,8 +163,3 @@ echo vgiga-cvae-g9f > "$RUNS/eval-repo3/default"
 vgiga calibrate "$RUNS/gshape/best" --dataset "$DATA/mixed9f" \
     --out "$RUNS/eval-repo3/vgiga-cvae-g9f/1"
 serve_and_evaluate "$RUNS/eval-repo3" 8785 "$RUNS/eval3" vgiga-cvae-g9f:1
-
-# 10. Rerun with the pool noise (docs/results.md, "Rerun with the pool noise"): the shipped
-#     stochastic models with the latent noise of 2026-12-20 on. Step 5 run with this code
-#     gives its models' figures with the same noise, not Table I's (measured before it).
-serve_and_evaluate models 8795 "$RUNS/pool" vgiga-cvae:4 vgiga-cvae-fast:1 vgiga:4

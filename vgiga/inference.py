@@ -33,12 +33,13 @@ from __future__ import annotations
 
 import ctypes
 import dataclasses
+import functools
 import os
 import platform
 import threading
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 import torch
@@ -46,7 +47,7 @@ from scipy import ndimage
 
 from vgiga.config import InferenceConfig
 from vgiga.grasps import DetectParams, DetectResult, Grasp, Mesh, TsdfVolume
-from vgiga.models import GraspModel, LatentNoise
+from vgiga.models import GraspModel
 from vgiga.networks import PLANES, sample_planes
 from vgiga.rotations import symmetric_angle_np
 from vgiga_proto import grid
@@ -54,42 +55,15 @@ from vgiga_proto import grid
 R = grid.RESOLUTION
 
 
-# The latent noise of a detect (`latent_noise`) is a pool of LATENT_POOL_ROWS seeded
-# standard-normal rows (64 x n when n > 64) and a seeded row offset per voxel of the grid:
-# the n samples at the centre in voxel v are pool rows offset[v], offset[v] + 1, ...,
-# offset[v] + n - 1 (mod the pool size). So each centre's n samples are n distinct rows,
-# independent standard normals as z = mu + sigma * eps needs, for ~0.3 M normals a detect
-# where independent noise for every sample at every centre was 3.4 M at n = 10 (5 k
-# centres x 10 x 64: as much time as all the decoder's matmuls, drawn by torch's serial
-# generator). Two centres share a row only when their offsets are within n of each other
-# (probability (2n - 1) / pool size: 0.5 % at n = 10); a centre's samples depend on the
-# seed and its voxel only, not on the rest of the band; and the samples of n are the
-# first n of any larger n up to 64.
-LATENT_POOL_ROWS = 4096
-
-
-def _seed63(seed: int, streams: int = 1) -> list[int]:
-    """`streams` torch generator seeds (63-bit) derived from `seed` by numpy's SeedSequence."""
-    state = np.random.SeedSequence(seed).generate_state(streams, dtype=np.uint64)
-    return [int(x) & 0x7FFF_FFFF_FFFF_FFFF for x in state]
-
-
-def latent_noise(seed: int, index: np.ndarray, num_samples: int, latent: int) -> LatentNoise:
-    """The latent noise of one detect at the centres in voxels `index` (N, 3): a function
-    of (seed, each centre's voxel, num_samples) only (see LATENT_POOL_ROWS)."""
-    rows = max(LATENT_POOL_ROWS, 64 * num_samples)
-    g = torch.Generator().manual_seed(_seed63(seed)[0])
-    pool = torch.randn(rows, latent, generator=g)
-    offset = torch.randint(rows, (R**3,), generator=g)
-    voxel = torch.from_numpy(np.ravel_multi_index(tuple(index.T), (R, R, R)).astype(np.int64))
-    return LatentNoise(pool, (offset[voxel].unsqueeze(1) + torch.arange(num_samples)) % rows)
-
-
-# `vgiga calibrate` draws independent noise for every sample, in NOISE_STREAMS fixed,
-# seeded streams (one per block of points), so that its fits are reproducible whichever
-# threads draw them (`NoiseDraw`); `parallel_normal` draws them on a small pool.
+# Latent noise is drawn in NOISE_STREAMS independent, seeded streams (one per block of
+# centres): torch's normal generator is serial, and at n = 10 the 64-d noise of ~10^4
+# centres costs as much as all the decoder's matmuls. The streams are fixed, so the noise
+# depends on (seed, shape) only, not on threads or scheduling: any thread may draw any
+# stream (`NoiseDraw`). `parallel_normal` draws them on a small pool; the detector starts
+# them on one lane while the encoder runs (`overlap_noise`).
 NOISE_STREAMS = 4
 _NOISE_POOL = ThreadPoolExecutor(max_workers=2, thread_name_prefix="vgiga-noise")
+_NOISE_LANE = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vgiga-noise-lane")
 
 
 class NoiseDraw:
@@ -106,7 +80,8 @@ class NoiseDraw:
             raise ValueError(f"noise buffer of shape {tuple(out.shape)}, expected {shape}")
         self.out = out
         self._bounds = np.linspace(0, shape[0], NOISE_STREAMS + 1).astype(int)
-        self._seeds = _seed63(seed, NOISE_STREAMS)
+        self._seeds = np.random.SeedSequence(seed).generate_state(NOISE_STREAMS,
+                                                                  dtype=np.uint64)
         self._next = 0
         self._lock = threading.Lock()
         self._done = [threading.Event() for _ in range(NOISE_STREAMS)]
@@ -123,7 +98,7 @@ class NoiseDraw:
             try:
                 a, b = self._bounds[k], self._bounds[k + 1]
                 if b > a:
-                    g = torch.Generator().manual_seed(self._seeds[k])
+                    g = torch.Generator().manual_seed(int(self._seeds[k]) & 0x7FFF_FFFF_FFFF_FFFF)
                     # grad mode is per thread, and `out` may be an inference tensor
                     with torch.inference_mode():
                         self.out[a:b].normal_(generator=g)
@@ -147,6 +122,14 @@ def parallel_normal(shape: tuple[int, int, int], seed: int,
     draw = NoiseDraw(shape, seed, out)
     list(_NOISE_POOL.map(lambda _: draw.draw_some(), range(2)))
     return draw.result()
+
+
+# A Detector keeps its latent-noise buffer between calls (one per calling thread) up to
+# this size: a fresh tensor handed back to the kernel after each call costs a page fault
+# per 4 KiB on the next (~3300 for the 13 MB of n = 10, 3-6 ms). `retain_freed_memory`
+# already keeps blocks up to 32 MiB; the buffer also covers larger draws (n = 32: 43 MB)
+# and processes that opt out of the allocator tuning.
+NOISE_BUFFER_MAX_BYTES = 64 * 2**20
 
 
 MALLOC_TUNING_ENV = "VGIGA_MALLOC_TUNING"  # "0": leave the C allocator's settings alone
@@ -192,6 +175,22 @@ def _dilate6(v: np.ndarray) -> np.ndarray:
     out[:, :, 1:] |= v[:, :, :-1]
     out[:, :, :-1] |= v[:, :, 1:]
     return out
+
+
+OVERLAP_MIN_NORMALS = 2_000_000  # latent normals per scene worth overlapping
+
+
+def overlap_noise(normals_per_scene: float) -> bool:
+    """Whether the detector starts drawing the latent noise on its lane while the encoder
+    runs on one torch thread fewer: on one or two torch threads with a second CPU, when
+    a scene needs at least OVERLAP_MIN_NORMALS normals. There the encoder's parallel
+    speed-up (1.5-1.7x on two threads) is worth less than a core drawing the serial
+    noise meanwhile: at n = 10 (3.4 M normals) 65.2 -> 57.7 ms on the development
+    machine (`benchmarks/bench_noise_overlap.py`); the encoder loses ~9 ms on one thread, in
+    which the pool draws ~2.4 M normals, so smaller draws (n = 1: 0.3 M) lose. With more
+    threads the encoder and the noise pool each gain more from running alone."""
+    return (normals_per_scene >= OVERLAP_MIN_NORMALS and torch.get_num_threads() <= 2
+            and (os.cpu_count() or 1) >= 2)
 
 
 def centre_mask(values: np.ndarray, cfg: InferenceConfig) -> np.ndarray:
@@ -368,9 +367,9 @@ def samples_needed(model: GraspModel, centres: int, params: DetectParams) -> int
 
 
 class Detector:
-    """Inference for one loaded model. Thread-safe: no state is kept between calls (the
-    latent noise comes from a local generator). Creating one tunes the process's C
-    allocator once (`retain_freed_memory`).
+    """Inference for one loaded model. Thread-safe: local generators, and the only state
+    kept between calls is a per-thread scratch buffer for the latent noise. Creating one
+    tunes the process's C allocator once (`retain_freed_memory`).
 
     `factored=False` is the straightforward computation (bilinear feature sampling at
     every centre, the full decoder for every sample), kept as the reference that tests
@@ -380,6 +379,7 @@ class Detector:
         self.model = model.eval()
         self.cfg = cfg
         self.factored = factored
+        self._scratch = threading.local()
         retain_freed_memory()
         if factored:
             model.encoder.use_inference_kernels()
@@ -418,19 +418,77 @@ class Detector:
                     raise WorkLimitError(over, max_samples)
             t_mask = (time.perf_counter() - t0) * 1e3 / len(items)
             t0 = time.perf_counter()
-            planes = self.model.encode(torch.from_numpy(np.stack(values)))
-            t_enc = (time.perf_counter() - t0) * 1e3 / len(items)
-            return [self._one(planes, b, vol, p, {"encode_ms": t_enc, "mask_ms": t_mask},
-                              masks[b], indexes[b], check)
-                    for b, (vol, p) in enumerate(items)]
+            normals = sum(len(ix) * p.num_samples for ix, p in zip(indexes, params, strict=True))
+            overlap = (self.factored and self.model.stochastic and overlap_noise(
+                normals * self.model.cfg.latent_dim / len(items)))
+            noise, lane = self._noise_plan(indexes, params, overlap)
+            try:
+                planes = self._encode(torch.from_numpy(np.stack(values)), overlap)
+                t_enc = (time.perf_counter() - t0) * 1e3 / len(items)
+                return [self._one(planes, b, vol, p, {"encode_ms": t_enc, "mask_ms": t_mask},
+                                  masks[b], indexes[b], noise[b], check)
+                        for b, (vol, p) in enumerate(items)]
+            except BaseException:
+                if lane is not None:
+                    lane.result()  # it writes into this thread's kept buffer: let it end
+                raise
+
+    def _encode(self, x: torch.Tensor, overlap: bool) -> torch.Tensor:
+        """The encoder, on one torch thread fewer while the noise lane draws (`overlap`).
+
+        torch's intra-op thread count is per thread once a thread has made its first torch
+        call; set_num_threads changes the calling thread's count and the process default
+        that new threads take. So this window lowers that default for a moment too: a
+        thread that makes its first torch call in it keeps one thread fewer (the service's
+        workers take their count at start for this reason)."""
+        threads = torch.get_num_threads()
+        if not overlap or threads < 2:
+            return self.model.encode(x)
+        torch.set_num_threads(threads - 1)
+        try:
+            return self.model.encode(x)
+        finally:
+            torch.set_num_threads(threads)
+
+    def _noise_plan(self, indexes: Sequence[np.ndarray], params: Sequence[DetectParams],
+                    overlap: bool
+                    ) -> tuple[list[Callable[[], torch.Tensor] | None], Future | None]:
+        """Per item, a function that returns its latent noise (None for a deterministic
+        model): with `overlap` the noise lane starts drawing it here (so that it runs
+        while the encoder does) and the function draws what is left in the calling
+        thread; else the function draws it on the noise pool. Written into this thread's
+        kept buffer when all of it fits. Also returns the lane's job (None without
+        `overlap`)."""
+        if not self.model.stochastic:
+            return [None] * len(indexes), None
+        latent = self.model.cfg.latent_dim
+        shapes = [(len(ix), p.num_samples, latent) for ix, p in zip(indexes, params,
+                                                                    strict=True)]
+        sizes = [a * b * c for a, b, c in shapes]
+        bufs: list[torch.Tensor | None] = [None] * len(shapes)
+        if sum(sizes) * 4 <= NOISE_BUFFER_MAX_BYTES:
+            buf = getattr(self._scratch, "noise", None)
+            if buf is None or buf.numel() < sum(sizes):
+                buf = torch.empty(sum(sizes))
+                self._scratch.noise = buf
+            starts = np.cumsum([0, *sizes])
+            bufs = [buf[a : a + n].view(shape)
+                    for a, n, shape in zip(starts, sizes, shapes, strict=False)]
+        if not overlap:
+            return [functools.partial(parallel_normal, shape, int(p.seed), out)
+                    for shape, p, out in zip(shapes, params, bufs, strict=True)], None
+        draws = [NoiseDraw(shape, int(p.seed), out)
+                 for shape, p, out in zip(shapes, params, bufs, strict=True)]
+        lane = _NOISE_LANE.submit(lambda: [d.draw_some() for d in draws])
+        return [d.result for d in draws], lane
 
     def _one(self, planes, b, vol: TsdfVolume, params: DetectParams,
              timing: dict[str, float], mask: np.ndarray, index: np.ndarray,
-             check: Callable[[], None] | None = None):
+             noise: Callable[[], torch.Tensor] | None, check: Callable[[], None] | None = None):
         t = time.perf_counter()
         if check is not None:
             check()
-        samples = self.sample(planes, b, index, params, check)
+        samples = self.sample(planes, b, index, params, noise, check)
         timing["decode_ms"] = (time.perf_counter() - t) * 1e3
         t = time.perf_counter()
         quality = samples.quality.numpy()
@@ -470,10 +528,11 @@ class Detector:
             return self.sample(planes, 0, index, params), index
 
     def sample(self, planes: torch.Tensor, b: int, index: np.ndarray, params: DetectParams,
+               noise: Callable[[], torch.Tensor] | None = None,
                check: Callable[[], None] | None = None):
-        """Raw grasp samples (N centres x S) at voxel `index` (N, 3) of batch item b, with
-        the latent noise of `latent_noise`; `check()` between blocks of samples (it
-        raises to stop)."""
+        """Raw grasp samples (N centres x S) at voxel `index` (N, 3) of batch item b; the
+        latent noise from `noise()` (`_noise_plan`), drawn here when not given; `check()`
+        between blocks of samples (it raises to stop)."""
         points = torch.from_numpy(centre_points(index))
         if self.factored:
             feats = gather_features(planes, b, torch.from_numpy(index.astype(np.int64)))
@@ -482,7 +541,9 @@ class Detector:
         n = params.num_samples if self.model.stochastic else 1
         eps = None
         if self.model.stochastic:
-            eps = latent_noise(int(params.seed), index, n, self.model.cfg.latent_dim)
+            if noise is None:
+                noise = self._noise_plan([index], [params], overlap=False)[0][0]
+            eps = noise()
         out = self.model.sample_grasps(points, feats, n, float(params.temperature), None,
                                        factored=self.factored, eps=eps, between_blocks=check)
         return calibrated(out, self.cfg)

@@ -236,28 +236,6 @@ def _item(t: torch.Tensor) -> float:
     return float(t.detach())
 
 
-@dataclass(frozen=True)
-class LatentNoise:
-    """Latent noise eps (N, S, L) kept as rows of a pool of standard normals:
-    eps[c, s] = pool[rows[c, s]] (`vgiga.inference.latent_noise` draws it for a detect).
-    `dense` materialises it; `sample_major(a, b)` gives centres a:b as (S, b - a, L), the
-    row order of `LocalDecoder.run_projected`, one block at a time."""
-
-    pool: torch.Tensor  # (M, L)
-    rows: torch.Tensor  # (N, S) int64 rows of the pool
-
-    @property
-    def shape(self) -> tuple[int, int, int]:
-        return (self.rows.shape[0], self.rows.shape[1], self.pool.shape[1])
-
-    def dense(self) -> torch.Tensor:
-        return self.pool[self.rows]
-
-    def sample_major(self, a: int, b: int) -> torch.Tensor:
-        n, s, latent = b - a, self.rows.shape[1], self.pool.shape[1]
-        return self.pool.index_select(0, self.rows[a:b].t().reshape(-1)).view(s, n, latent)
-
-
 def _noise(shape: tuple[int, ...], gen: torch.Generator | None, like: torch.Tensor):
     return torch.randn(shape, generator=gen, dtype=like.dtype, device=like.device)
 
@@ -372,8 +350,6 @@ class _LatentGrasp(GraspModel):
         if eps is None:
             eps = _noise((n, num_samples, self.cfg.latent_dim), gen, feats)
         if not factored:
-            if isinstance(eps, LatentNoise):
-                eps = eps.dense()
             mu, logvar = self._sampling_stats(points, feats)
             z = mu.unsqueeze(1) + (temperature * torch.exp(0.5 * logvar)).unsqueeze(1) * eps
             q, r, w = self._decode(points, feats, z)
@@ -392,9 +368,7 @@ class _LatentGrasp(GraspModel):
             if between_blocks is not None:
                 between_blocks()
             b = min(n, a + chunk)
-            block = (eps.sample_major(a, b) if isinstance(eps, LatentNoise)
-                     else eps[a:b].transpose(0, 1))
-            self.grasp_decoder.run_projected(proj[:, a:b], block, scale[a:b], out=out[a:b])
+            self.grasp_decoder.run_projected(proj[:, a:b], eps[a:b], scale[a:b], out=out[a:b])
         q, r, w = self._split_out(out)
         return GraspSamples(torch.sigmoid(q), r, w)
 

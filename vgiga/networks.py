@@ -213,9 +213,8 @@ class LocalDecoder(nn.Module):
 
     def run_projected(self, proj: torch.Tensor, eps: torch.Tensor, scale: torch.Tensor,
                       out: torch.Tensor | None = None) -> torch.Tensor:
-        """Evaluate the latent inputs z = scale * eps, eps (S, N, latent) sample-major
-        (any strides) and scale (N, latent) per point, against `project`'s terms (K + 1,
-        N, hidden) -> (N, S, out_dim).
+        """Evaluate the latent inputs z = scale * eps, eps (N, S, latent) and scale (N,
+        latent) per point, against `project`'s terms (K + 1, N, hidden) -> (N, S, out_dim).
 
         The same maths as `forward` with p and c repeated S times. Inside, the rows are
         sample-major, (S, N, hidden): adding a point's term to its S rows is then one
@@ -223,11 +222,11 @@ class LocalDecoder(nn.Module):
         point-major broadcast ran 32 floats per inner loop, 4x slower), the matmuls are
         the same, done in place, and so are the results (the rows' order does not change
         any row's arithmetic)."""
-        s, n, latent = eps.shape
+        n, s, latent = eps.shape
         hidden = proj.shape[-1]
         assert self.fc_z is not None
         zs = eps.new_empty(s, n, latent)
-        torch.mul(eps, scale.unsqueeze(0), out=zs)
+        torch.mul(eps.transpose(0, 1), scale.unsqueeze(0), out=zs)
         flat = torch.mm(zs.view(s * n, latent), self.fc_z.weight.t())
         h = flat.view(s, n * hidden)
         relu_buf = torch.empty_like(flat)

@@ -197,8 +197,9 @@ class InferenceEngine:
 
     def _work(self, started: threading.Event) -> None:
         # torch's intra-op thread count is per thread, taken from the process's setting at
-        # the thread's first torch call: take it now, at start, so that a worker keeps the
-        # count the service started with, whatever code in another thread sets later.
+        # the thread's first torch call, and a detect lowers that setting for a moment
+        # (`vgiga.inference.Detector`: the encoder beside the noise lane): take it now,
+        # at start, so that a worker's first request cannot catch it lowered for good.
         torch.get_num_threads()
         started.set()
         while (batch := self._take_batch()) is not None:

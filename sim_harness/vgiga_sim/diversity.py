@@ -61,6 +61,9 @@ class DiversityConfig(RunSettings):
 
     scenes: int = 5
     scene_seed: int = 1000
+    # detect seed of scene i: derive_seed(scene seed, i, 13) + DETECT_SEED_STEP * detect_seed
+    # (0: the seeds of the published figures); others measure the spread over seeds
+    detect_seed: int = 0
     gt_points: int = 240
     max_grasps: int = 64
     temperatures: list[float] = field(default_factory=lambda: [0.0, 0.5, 1.0, 1.5, 2.0])
@@ -77,6 +80,8 @@ class DiversityConfig(RunSettings):
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.scene_seed < 0:
             raise ValueError(f"scene_seed must be >= 0, got {self.scene_seed}")
+        if self.detect_seed < 0:
+            raise ValueError(f"detect_seed must be >= 0, got {self.detect_seed}")
         if any(t < 0 for t in self.temperatures):
             raise ValueError(f"temperatures must be >= 0, got {self.temperatures}")
 
@@ -269,7 +274,7 @@ def run_diversity(config: DiversityConfig | dict[str, Any]) -> dict[str, Any]:
                 for model in models:
                     for t in temps:
                         extra = dict(options) if t is None else {**options, "temperature": t}
-                        resp = _detect(cfg, client, model, volume, derive_seed(seed, index, 13),
+                        resp = _detect(cfg, client, model, volume, detect_seed(cfg, seed, index),
                                        extra)
                         g = _grasp_arrays(list(resp.grasps))
                         main = t == cfg.temperature
@@ -306,6 +311,14 @@ def run_diversity(config: DiversityConfig | dict[str, Any]) -> dict[str, Any]:
     atomic_write(out / "diversity.json", json.dumps(result, indent=2))
     report.write_report(out)
     return result
+
+
+DETECT_SEED_STEP = 7919
+
+
+def detect_seed(cfg: DiversityConfig, scene_seed: int, index: int) -> int:
+    """The seed of the detect requests on scene `index` (seed `scene_seed`)."""
+    return derive_seed(scene_seed, index, 13) + DETECT_SEED_STEP * cfg.detect_seed
 
 
 def _detect(cfg: DiversityConfig, client: Client, model: ModelRef, volume: np.ndarray,

@@ -65,6 +65,9 @@ def add_diversity_arguments(p: argparse.ArgumentParser) -> None:
                    help="drop grasps below this predicted quality; unset = the server's default")
     p.add_argument("--scenes", type=int, default=5, help="test scenes")
     p.add_argument("--scene-seed", type=int, default=1000, help="seed of the test scenes")
+    p.add_argument("--detect-seed", type=int, default=0,
+                   help="offset of the detect requests' seeds (0: the published figures' "
+                        "seeds); rerun with 1, 2, ... for the spread over seeds")
     p.add_argument("--gt-points", type=int, default=240,
                    help="grasp points sampled per scene for the ground truth (x 6 yaws)")
     p.add_argument("--max-grasps", type=int, default=64, help="grasps requested per scene")
@@ -147,6 +150,6 @@ def diversity_command(args: argparse.Namespace) -> int:
     return _main(
         lambda: diversity.DiversityConfig.from_dict({
             **_common(args), "scenes": args.scenes, "scene_seed": args.scene_seed,
-            "gt_points": args.gt_points, "top_k": args.top_k,
+            "detect_seed": args.detect_seed, "gt_points": args.gt_points, "top_k": args.top_k,
             "temperatures": args.temperatures}),
         diversity.run_diversity, diversity.format_diversity, "diversity.json, report.md")

@@ -17,17 +17,16 @@ import numpy as np
 import pytest
 import torch
 
+from vgiga import inference
 from vgiga.checkpoint import load_model_version, save_random_checkpoint
 from vgiga.config import InferenceConfig
 from vgiga.grasps import DetectParams, TsdfVolume
 from vgiga.inference import (
-    LATENT_POOL_ROWS,
     MALLOC_TUNING_ENV,
     NOISE_STREAMS,
     Detector,
     NoiseDraw,
     centre_mask,
-    latent_noise,
     parallel_normal,
     postprocess,
 )
@@ -334,57 +333,9 @@ def test_fast_detect_equals_the_straightforward_detector(versions, name):
                                    [g.quality for g in ref.grasps], atol=1e-5)
 
 
-def _band(vol: np.ndarray) -> np.ndarray:
-    return np.argwhere(centre_mask(vol, InferenceConfig()))
-
-
-def test_latent_noise_gives_each_centre_distinct_rows_of_a_seeded_pool():
-    index = _band(demo_tsdf())
-    noise = latent_noise(5, index, 10, 64)
-    assert noise.pool.shape == (LATENT_POOL_ROWS, 64) and noise.shape == (len(index), 10, 64)
-    rows = noise.rows.numpy()
-    assert all(len(set(r)) == 10 for r in rows)  # n distinct rows: n independent normals
-    # consecutive rows from a per-voxel offset
-    assert np.array_equal((rows - rows[:, :1]) % LATENT_POOL_ROWS, np.tile(np.arange(10),
-                                                                           (len(rows), 1)))
-    # the pool is standard normal, and two centres rarely share a row
-    pool = noise.pool.numpy()
-    assert abs(pool.mean()) < 0.01 and abs(pool.std() - 1.0) < 0.01
-    shared = np.mean([len(set(rows[i]) & set(rows[i + 1])) > 0 for i in range(len(rows) - 1)])
-    assert shared < 0.02
-    dense = noise.dense()
-    assert torch.equal(dense, torch.from_numpy(pool[rows]))
-    assert torch.equal(noise.sample_major(100, 350), dense[100:350].transpose(0, 1))
-    # same seed, same noise; another seed, other noise
-    again = latent_noise(5, index, 10, 64)
-    assert torch.equal(again.pool, noise.pool) and torch.equal(again.rows, noise.rows)
-    other = latent_noise(6, index, 10, 64)
-    assert not torch.equal(other.pool, noise.pool)
-    assert not torch.equal(other.rows, noise.rows)
-
-
-def test_a_centres_noise_depends_on_its_voxel_not_on_the_rest_of_the_band():
-    """The noise at a centre is a function of (seed, voxel, n): the same at that voxel
-    whatever else is in the band, and the samples of n are the first n of a larger n."""
-    full = _band(demo_tsdf())
-    part = _band(OTHER)
-    common = [tuple(v) for v in part if tuple(v) in {tuple(u) for u in full}]
-    assert len(common) > 100
-    a = latent_noise(3, np.array(common), 10, 16).dense()
-    where = {tuple(v): i for i, v in enumerate(full)}
-    b = latent_noise(3, full, 10, 16).dense()[[where[v] for v in common]]
-    assert torch.equal(a, b)
-    assert torch.equal(latent_noise(3, full, 32, 16).dense()[:, :10],
-                       latent_noise(3, full, 10, 16).dense())
-    # more than 64 samples: a larger pool, still distinct rows at every centre
-    big = latent_noise(3, full[:50], 100, 4)
-    assert big.pool.shape[0] == 6400 and all(len(set(r)) == 100 for r in big.rows.tolist())
-
-
-def test_calibration_noise_is_the_fixed_streams_whoever_draws_them():
-    """`vgiga calibrate`'s noise is NOISE_STREAMS seeded torch streams over blocks of
-    points (the definition the shipped calibrations were fitted with), whichever threads
-    draw them."""
+def test_noise_is_the_fixed_streams_whoever_draws_them():
+    """The noise is NOISE_STREAMS seeded torch streams over blocks of centres (the
+    definition every shipped result was measured with), whichever threads draw them."""
     shape, seed = (1003, 7, 16), 42
     bounds = np.linspace(0, shape[0], NOISE_STREAMS + 1).astype(int)
     seeds = np.random.SeedSequence(seed).generate_state(NOISE_STREAMS, dtype=np.uint64)
@@ -412,9 +363,9 @@ def test_noise_into_a_buffer_is_the_same_noise():
         parallel_normal((37, 5, 9), 11, out=buf)
 
 
-def test_one_detector_in_many_threads_answers_as_fresh_ones(versions):
-    """Calls of other sizes, in a row and from several threads at once, each give the
-    answer a fresh detector gives."""
+def test_kept_noise_buffer_never_leaks_between_calls(versions):
+    """The detector's per-thread noise buffer is reused across calls of other sizes and
+    threads: every answer equals the one a fresh detector gives."""
     m = versions["vgiga-cvae"]
     calls = [(TsdfVolume(demo_tsdf()), DetectParams(num_samples=10, min_quality=0.0, seed=3)),
              (TsdfVolume(OTHER), DetectParams(num_samples=3, min_quality=0.0, seed=4)),
@@ -458,3 +409,45 @@ def test_band_mask_equals_scipys_masked_dilation(dilation):
         ref[:b], ref[40 - b:], ref[:, :b], ref[:, 40 - b:], ref[:, :, :bz] = (False,) * 5
         got = centre_mask(v, cfg)
         assert got.sum() > 0 and np.array_equal(got, ref)
+
+
+@pytest.mark.parametrize("overlap", [True, False])
+def test_noise_overlapped_with_the_encoder_gives_the_same_grasps(versions, monkeypatch,
+                                                                 overlap):
+    """Drawing the noise on the lane while the encoder runs on one thread fewer is a
+    schedule, not a different computation; the torch thread count is restored."""
+    m = versions["vgiga-cvae"]
+    items = [(TsdfVolume(demo_tsdf()), DetectParams(num_samples=10, min_quality=0.0, seed=6)),
+             (TsdfVolume(OTHER), DetectParams(num_samples=4, min_quality=0.0, seed=8))]
+    monkeypatch.setattr(inference, "overlap_noise", lambda normals: False)
+    expected = [_key(r) for r in m.detect_batch(items)]
+    monkeypatch.setattr(inference, "overlap_noise", lambda normals: overlap)
+    threads = torch.get_num_threads()
+    for workers in (1, 2):
+        torch.set_num_threads(workers)
+        try:
+            assert [_key(r) for r in m.detect_batch(items)] == expected
+            assert [_key(m.detect(*it)) for it in items] == expected
+            assert torch.get_num_threads() == workers
+        finally:
+            torch.set_num_threads(threads)
+
+
+def test_a_failed_detect_leaves_the_noise_lane_and_buffer_clean(versions, monkeypatch):
+    """An error after the lane started drawing (here: in the encoder) propagates, and the
+    next detect in the same thread (same kept buffer) gets exactly its own noise."""
+    m = versions["vgiga-cvae"]
+    vol, p = TsdfVolume(demo_tsdf()), DetectParams(num_samples=10, min_quality=0.0, seed=6)
+    expected = _key(m.detect(vol, p))
+    monkeypatch.setattr(inference, "overlap_noise", lambda normals: True)
+    det = Detector(m.model, m.detector.cfg)
+    real = m.model.encode
+
+    def broken(x):
+        raise RuntimeError("encoder failed")
+
+    monkeypatch.setattr(m.model, "encode", broken)
+    with pytest.raises(RuntimeError, match="encoder failed"):
+        det.detect(vol, dataclasses.replace(p, seed=99))
+    monkeypatch.setattr(m.model, "encode", real)
+    assert _key(det.detect(vol, p)) == expected

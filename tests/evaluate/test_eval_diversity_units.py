@@ -52,3 +52,17 @@ def test_bad_diversity_config_is_refused():
         DiversityConfig(server="x", out="y", temperatures=[-1.0])
     with pytest.raises(ValueError, match="unknown DiversityConfig keys"):
         DiversityConfig.from_dict({"server": "x", "out": "y", "scenez": 2})
+
+
+def test_detect_seed_zero_keeps_the_published_seeds_and_others_move_them():
+    from vgiga_sim.evaluate import derive_seed
+
+    base = DiversityConfig(server="x", out="y")
+    assert diversity.detect_seed(base, 1234, 2) == derive_seed(1234, 2, 13)
+    moved = DiversityConfig(server="x", out="y", detect_seed=3)
+    seeds = {diversity.detect_seed(DiversityConfig(server="x", out="y", detect_seed=k), 1234, 2)
+             for k in range(5)}
+    assert len(seeds) == 5
+    assert diversity.detect_seed(moved, 1234, 2) == derive_seed(1234, 2, 13) + 3 * 7919
+    with pytest.raises(ValueError, match="detect_seed"):
+        DiversityConfig(server="x", out="y", detect_seed=-1)

@@ -115,8 +115,8 @@ class _ThreadCountModel:
 
 def test_engine_workers_keep_the_thread_count_they_started_with() -> None:
     """A worker takes torch's thread count at start: the process setting lowered later
-    (by code in another thread) does not stick to a worker whose first request comes
-    after it."""
+    for a moment (as a detect's encoder does beside the noise lane) does not stick to a
+    worker whose first request comes in that moment."""
     import torch
 
     from vgiga_service.repository import LoadedVersion
