@@ -361,7 +361,7 @@ class _LatentGrasp(GraspModel):
         scale = temperature * torch.exp(0.5 * logvar)  # (N, L)
         proj = self.grasp_decoder.project(points, feats, z_mean=mu)
         out = torch.empty(n, num_samples, self.out_dim, dtype=feats.dtype, device=feats.device)
-        # Centre chunks keep each block's activations in the L2 cache; the noise is drawn
+        # Centre chunks keep each block's activations in cache (CHUNK_ROWS); the noise is drawn
         # once above, so the result does not depend on the chunk size.
         chunk = max(64, CHUNK_ROWS // num_samples)
         for a in range(0, n, chunk):
