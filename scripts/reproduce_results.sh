@@ -163,3 +163,64 @@ echo vgiga-cvae-g9f > "$RUNS/eval-repo3/default"
 vgiga calibrate "$RUNS/gshape/best" --dataset "$DATA/mixed9f" \
     --out "$RUNS/eval-repo3/vgiga-cvae-g9f/1"
 serve_and_evaluate "$RUNS/eval-repo3" 8785 "$RUNS/eval3" vgiga-cvae-g9f:1
+
+# 10. The fast shapes trained the way version 4 was (docs/results.md, "The fast shapes on
+#     version 4's data"), stage 1: from scratch on mixed6 (step 1: version 3's data and
+#     recipe), training seeds 0 and 1 side by side with one thread each. The best epochs
+#     are committed (docs/results/checkpoints/fast6-s*, <1 MB each), so that stage 2 can
+#     start on a machine that no longer has mixed6. Benchmarked beside version 3 (git
+#     history), all three uncalibrated at min quality 0.25, the operating point version 3
+#     was benchmarked at (its calibration needs its own mixed6 split, and a regenerated
+#     mixed6 differs in a few trials of seed 1: docs/results.md), then the two runs
+#     calibrated on their own mixed6 validation splits at the default 0.5.
+for seed in 0 1; do
+  # shellcheck disable=SC2086
+  OMP_NUM_THREADS=1 vgiga train --dataset "$DATA/mixed6" --selection balanced \
+      --model vgiga-cvae --out "$RUNS/fast6-s$seed" --epochs "$EPOCHS" --batch-size 2 \
+      --grasps-per-item 32 --lr 5e-4 --augment --seed "$seed" $FAST &
+done
+wait
+EVAL4="$RUNS/eval-repo4"
+rm -rf "$EVAL4" && mkdir -p "$EVAL4/vgiga-cvae/3" && echo vgiga-cvae > "$EVAL4/default"
+for f in config.json model.safetensors model_card.json model_card.md; do
+  git show "09fb852:models/vgiga-cvae/3/$f" > "$EVAL4/vgiga-cvae/3/$f"
+done
+for seed in 0 1; do
+  vgiga export "$RUNS/fast6-s$seed" --repo "$EVAL4" --name "vgiga-cvae-fast6-s$seed" --version 1
+  vgiga calibrate "$RUNS/fast6-s$seed/best" --dataset "$DATA/mixed6" \
+      --out "$EVAL4/vgiga-cvae-fast6-s$seed/2"
+  rm -rf "docs/results/checkpoints/fast6-s$seed" && mkdir -p docs/results/checkpoints
+  cp -r "$RUNS/fast6-s$seed/best" "docs/results/checkpoints/fast6-s$seed"
+done
+vgiga serve --models "$EVAL4" --host 127.0.0.1 --http-port 8795 --grpc-port 8796 &
+pid=$!
+sleep 20
+for kind in packed pile; do
+  vgiga evaluate --server http://127.0.0.1:8795 --scene "$kind" --rounds "$ROUNDS" \
+      --seeds 0 1 2 3 4 --model vgiga-cvae:3 --model vgiga-cvae-fast6-s0:1 \
+      --model vgiga-cvae-fast6-s1:1 --min-quality 0.25 --workers 2 --out "$RUNS/eval4q-$kind"
+  vgiga evaluate --server http://127.0.0.1:8795 --scene "$kind" --rounds "$ROUNDS" \
+      --seeds 0 1 2 3 4 --model vgiga-cvae-fast6-s0:2 --model vgiga-cvae-fast6-s1:2 \
+      --workers 2 --out "$RUNS/eval4c-$kind"
+done
+kill "$pid"
+
+# 11. Stage 2 of step 10: the two runs fine-tuned on mixed9 (step 4) from their committed
+#     stage-1 checkpoints with version 4's settings (lr 2e-4), calibrated on mixed9's
+#     validation split, and benchmarked beside version 4 in the same run.
+EVAL5="$RUNS/eval-repo5"
+rm -rf "$EVAL5" && cp -r models "$EVAL5"
+for seed in 0 1; do
+  # shellcheck disable=SC2086
+  OMP_NUM_THREADS=1 vgiga train --dataset "$DATA/mixed9" --selection balanced \
+      --model vgiga-cvae --init "docs/results/checkpoints/fast6-s$seed" \
+      --out "$RUNS/fast69-s$seed" --epochs "$EPOCHS" --batch-size 2 --grasps-per-item 32 \
+      --lr 2e-4 --augment --seed "$seed" $FAST &
+done
+wait
+for seed in 0 1; do
+  vgiga calibrate "$RUNS/fast69-s$seed/best" --dataset "$DATA/mixed9" \
+      --out "$EVAL5/vgiga-cvae-fast69-s$seed/1"
+done
+serve_and_evaluate "$EVAL5" 8805 "$RUNS/eval5" vgiga-cvae:4 vgiga-cvae-fast69-s0:1 \
+    vgiga-cvae-fast69-s1:1
