@@ -124,6 +124,7 @@ vgiga calibrate "$RUNS/fast-plain/best" --dataset "$DATA/mixed9s" --out models/v
 
 # Serve a repository on PORT (gRPC on PORT + 1) and run the benchmark of step 5 on both
 # scene kinds for the given models: serve_and_evaluate REPO PORT OUT_PREFIX MODEL...
+# (EVAL_ARGS: more `vgiga evaluate` options, e.g. "--min-quality 0.25")
 serve_and_evaluate() {
   local repo=$1 port=$2 out=$3 models=() pid kind m
   shift 3
@@ -133,8 +134,9 @@ serve_and_evaluate() {
   pid=$!
   sleep 20
   for kind in packed pile; do
+    # shellcheck disable=SC2086
     vgiga evaluate --server "http://127.0.0.1:$port" --scene "$kind" --rounds "$ROUNDS" \
-        --seeds 0 1 2 3 4 "${models[@]}" --workers 2 --out "$out-$kind"
+        --seeds 0 1 2 3 4 "${models[@]}" --workers 2 --out "$out-$kind" ${EVAL_ARGS:-}
   done
   kill "$pid"
 }
@@ -164,8 +166,8 @@ vgiga calibrate "$RUNS/gshape/best" --dataset "$DATA/mixed9f" \
     --out "$RUNS/eval-repo3/vgiga-cvae-g9f/1"
 serve_and_evaluate "$RUNS/eval-repo3" 8785 "$RUNS/eval3" vgiga-cvae-g9f:1
 
-# 10. The fast shapes trained the way version 4 was (docs/results.md, "The fast shapes on
-#     version 4's data"), stage 1: from scratch on mixed6 (step 1: version 3's data and
+# 10. The fast shapes trained the way version 4 was (docs/results.md, the section of that
+#     name), stage 1: from scratch on mixed6 (step 1: version 3's data and
 #     recipe), training seeds 0 and 1 side by side with one thread each. The best epochs
 #     are committed (docs/results/checkpoints/fast6-s*, <1 MB each), so that stage 2 can
 #     start on a machine that no longer has mixed6. Benchmarked beside version 3 (git
@@ -192,18 +194,9 @@ for seed in 0 1; do
   rm -rf "docs/results/checkpoints/fast6-s$seed" && mkdir -p docs/results/checkpoints
   cp -r "$RUNS/fast6-s$seed/best" "docs/results/checkpoints/fast6-s$seed"
 done
-vgiga serve --models "$EVAL4" --host 127.0.0.1 --http-port 8795 --grpc-port 8796 &
-pid=$!
-sleep 20
-for kind in packed pile; do
-  vgiga evaluate --server http://127.0.0.1:8795 --scene "$kind" --rounds "$ROUNDS" \
-      --seeds 0 1 2 3 4 --model vgiga-cvae:3 --model vgiga-cvae-fast6-s0:1 \
-      --model vgiga-cvae-fast6-s1:1 --min-quality 0.25 --workers 2 --out "$RUNS/eval4q-$kind"
-  vgiga evaluate --server http://127.0.0.1:8795 --scene "$kind" --rounds "$ROUNDS" \
-      --seeds 0 1 2 3 4 --model vgiga-cvae-fast6-s0:2 --model vgiga-cvae-fast6-s1:2 \
-      --workers 2 --out "$RUNS/eval4c-$kind"
-done
-kill "$pid"
+EVAL_ARGS="--min-quality 0.25" serve_and_evaluate "$EVAL4" 8795 "$RUNS/eval4q" \
+    vgiga-cvae:3 vgiga-cvae-fast6-s0:1 vgiga-cvae-fast6-s1:1
+serve_and_evaluate "$EVAL4" 8795 "$RUNS/eval4c" vgiga-cvae-fast6-s0:2 vgiga-cvae-fast6-s1:2
 
 # 11. Stage 2 of step 10: the two runs fine-tuned on mixed9 (step 4) from their committed
 #     stage-1 checkpoints with version 4's settings (lr 2e-4), calibrated on mixed9's
