@@ -217,3 +217,22 @@ for seed in 0 1; do
 done
 serve_and_evaluate "$EVAL5" 8805 "$RUNS/eval5" vgiga-cvae:4 vgiga-cvae-fast69-s0:1 \
     vgiga-cvae-fast69-s1:1
+
+# 12. "Mid" shapes (docs/results.md, "Stage 2 of 2" and after): GIGA's U-Net (32 start
+#     filters) with the fast decoder (latent 16, 3 blocks, z before the last), trained the
+#     way version 4 was (stage 1 on mixed6, stage 2 on mixed9), seed 0, two threads;
+#     calibrated on mixed9 and benchmarked (version 4 ran on the same scenes in step 11).
+MID="--set latent_dim=16 --set n_blocks=3 --set latent_block=2"
+# shellcheck disable=SC2086
+vgiga train --dataset "$DATA/mixed6" --selection balanced --model vgiga-cvae \
+    --out "$RUNS/mid6-s0" --epochs "$EPOCHS" --batch-size 2 --grasps-per-item 32 --lr 5e-4 \
+    --augment --seed 0 $MID
+# shellcheck disable=SC2086
+vgiga train --dataset "$DATA/mixed9" --selection balanced --model vgiga-cvae \
+    --init "$RUNS/mid6-s0/best" --out "$RUNS/mid69-s0" --epochs "$EPOCHS" --batch-size 2 \
+    --grasps-per-item 32 --lr 2e-4 --augment --seed 0 $MID
+EVAL6="$RUNS/eval-repo6"
+rm -rf "$EVAL6" && cp -r models "$EVAL6"
+vgiga calibrate "$RUNS/mid69-s0/best" --dataset "$DATA/mixed9" \
+    --out "$EVAL6/vgiga-cvae-mid69-s0/1"
+serve_and_evaluate "$EVAL6" 8815 "$RUNS/eval6" vgiga-cvae-mid69-s0:1
