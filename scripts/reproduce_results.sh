@@ -218,7 +218,7 @@ done
 serve_and_evaluate "$EVAL5" 8805 "$RUNS/eval5" vgiga-cvae:4 vgiga-cvae-fast69-s0:1 \
     vgiga-cvae-fast69-s1:1
 
-# 12. "Mid" shapes (docs/results.md, "Stage 2 of 2" and after): GIGA's U-Net (32 start
+# 12. The "mid" shapes (docs/results.md, the section of that name): GIGA's U-Net (32 start
 #     filters) with the fast decoder (latent 16, 3 blocks, z before the last), trained the
 #     way version 4 was (stage 1 on mixed6, stage 2 on mixed9), seed 0, two threads;
 #     calibrated on mixed9 and benchmarked (version 4 ran on the same scenes in step 11).
