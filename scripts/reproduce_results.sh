@@ -227,9 +227,10 @@ MID="--set latent_dim=16 --set n_blocks=3 --set latent_block=2"
 vgiga train --dataset "$DATA/mixed6" --selection balanced --model vgiga-cvae \
     --out "$RUNS/mid6-s0" --epochs "$EPOCHS" --batch-size 2 --grasps-per-item 32 --lr 5e-4 \
     --augment --seed 0 $MID
+rm -rf docs/results/checkpoints/mid6-s0 && cp -r "$RUNS/mid6-s0/best" docs/results/checkpoints/mid6-s0
 # shellcheck disable=SC2086
 vgiga train --dataset "$DATA/mixed9" --selection balanced --model vgiga-cvae \
-    --init "$RUNS/mid6-s0/best" --out "$RUNS/mid69-s0" --epochs "$EPOCHS" --batch-size 2 \
+    --init docs/results/checkpoints/mid6-s0 --out "$RUNS/mid69-s0" --epochs "$EPOCHS" --batch-size 2 \
     --grasps-per-item 32 --lr 2e-4 --augment --seed 0 $MID
 EVAL6="$RUNS/eval-repo6"
 rm -rf "$EVAL6" && cp -r models "$EVAL6"
