@@ -236,4 +236,5 @@ EVAL6="$RUNS/eval-repo6"
 rm -rf "$EVAL6" && cp -r models "$EVAL6"
 vgiga calibrate "$RUNS/mid69-s0/best" --dataset "$DATA/mixed9" \
     --out "$EVAL6/vgiga-cvae-mid69-s0/1"
+rm -rf docs/results/checkpoints/mid69-s0 && cp -r "$EVAL6/vgiga-cvae-mid69-s0/1" docs/results/checkpoints/mid69-s0
 serve_and_evaluate "$EVAL6" 8815 "$RUNS/eval6" vgiga-cvae-mid69-s0:1
