@@ -238,3 +238,37 @@ vgiga calibrate "$RUNS/mid69-s0/best" --dataset "$DATA/mixed9" \
     --out "$EVAL6/vgiga-cvae-mid69-s0/1"
 rm -rf docs/results/checkpoints/mid69-s0 && cp -r "$EVAL6/vgiga-cvae-mid69-s0/1" docs/results/checkpoints/mid69-s0
 serve_and_evaluate "$EVAL6" 8815 "$RUNS/eval6" vgiga-cvae-mid69-s0:1
+
+# 13. Two decoder candidates (docs/results.md, "Two decoder candidates"), trained the way
+#     version 4 was, seed 0, side by side with OMP_NUM_THREADS=1 (35 minutes for both stage
+#     1s, on the idle machine), calibrated on mixed9 and benchmarked (version 4 ran on the
+#     same scenes in step 11). l16: version 4's shapes with latent 16; b4: latent 16, 4
+#     blocks, z before block 2. Speed of the shapes: python benchmarks/bench_shapes.py.
+declare -A CAND=([l16]="--set latent_dim=16"
+                 [b4]="--set latent_dim=16 --set n_blocks=4 --set latent_block=1")
+for c in l16 b4; do
+  # shellcheck disable=SC2086
+  OMP_NUM_THREADS=1 vgiga train --dataset "$DATA/mixed6" --selection balanced \
+      --model vgiga-cvae --out "$RUNS/${c}6-s0" --epochs "$EPOCHS" --batch-size 2 \
+      --grasps-per-item 32 --lr 5e-4 --augment --seed 0 ${CAND[$c]} &
+done
+wait
+for c in l16 b4; do
+  rm -rf "docs/results/checkpoints/${c}6-s0"
+  cp -r "$RUNS/${c}6-s0/best" "docs/results/checkpoints/${c}6-s0"
+  # shellcheck disable=SC2086
+  OMP_NUM_THREADS=1 vgiga train --dataset "$DATA/mixed9" --selection balanced \
+      --model vgiga-cvae --init "docs/results/checkpoints/${c}6-s0" --out "$RUNS/${c}69-s0" \
+      --epochs "$EPOCHS" --batch-size 2 --grasps-per-item 32 --lr 2e-4 --augment --seed 0 \
+      ${CAND[$c]} &
+done
+wait
+EVAL7="$RUNS/eval-repo7"
+rm -rf "$EVAL7" && cp -r models "$EVAL7"
+for c in l16 b4; do
+  vgiga calibrate "$RUNS/${c}69-s0/best" --dataset "$DATA/mixed9" \
+      --out "$EVAL7/vgiga-cvae-${c}69-s0/1"
+  rm -rf "docs/results/checkpoints/${c}69-s0"
+  cp -r "$EVAL7/vgiga-cvae-${c}69-s0/1" "docs/results/checkpoints/${c}69-s0"
+done
+serve_and_evaluate "$EVAL7" 8825 "$RUNS/eval7" vgiga-cvae-l1669-s0:1 vgiga-cvae-b469-s0:1
