@@ -272,3 +272,20 @@ for c in l16 b4; do
   cp -r "$EVAL7/vgiga-cvae-${c}69-s0/1" "docs/results/checkpoints/${c}69-s0"
 done
 serve_and_evaluate "$EVAL7" 8825 "$RUNS/eval7" vgiga-cvae-l1669-s0:1 vgiga-cvae-b469-s0:1
+
+# 14. Control for steps 10-13 (docs/results.md, "Two decoder candidates"): version 4's own
+#     shapes retrained the same way with this code and step 1's regenerated data, seed 0,
+#     two threads; calibrated on mixed9 and benchmarked.
+vgiga train --dataset "$DATA/mixed6" --selection balanced --model vgiga-cvae \
+    --out "$RUNS/v4ctl6-s0" --epochs "$EPOCHS" --batch-size 2 --grasps-per-item 32 --lr 5e-4 \
+    --augment --seed 0
+vgiga train --dataset "$DATA/mixed9" --selection balanced --model vgiga-cvae \
+    --init "$RUNS/v4ctl6-s0/best" --out "$RUNS/v4ctl69-s0" --epochs "$EPOCHS" --batch-size 2 \
+    --grasps-per-item 32 --lr 2e-4 --augment --seed 0
+EVAL8="$RUNS/eval-repo8"
+rm -rf "$EVAL8" && cp -r models "$EVAL8"
+vgiga calibrate "$RUNS/v4ctl69-s0/best" --dataset "$DATA/mixed9" \
+    --out "$EVAL8/vgiga-cvae-v4ctl69-s0/1"
+rm -rf docs/results/checkpoints/v4ctl69-s0
+cp -r "$EVAL8/vgiga-cvae-v4ctl69-s0/1" docs/results/checkpoints/v4ctl69-s0
+serve_and_evaluate "$EVAL8" 8835 "$RUNS/eval8" vgiga-cvae-v4ctl69-s0:1
