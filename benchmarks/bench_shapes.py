@@ -27,8 +27,11 @@ import numpy as np
 import torch
 
 from vgiga.checkpoint import load_model_version, save_random_checkpoint
+from vgiga.config import ConfigError, ModelConfig, from_dict, to_dict
 from vgiga.grasps import DetectParams, TsdfVolume
+from vgiga.models import default_config
 from vgiga.synthetic import demo_tsdf
+from vgiga.train import parse_overrides
 
 DEFAULT_SHAPES = [
     "version4-shape=",
@@ -39,29 +42,22 @@ DEFAULT_SHAPES = [
 ]
 
 
-def parse_shape(text: str) -> tuple[str, dict[str, int | float | bool]]:
+def parse_shape(model: str, text: str) -> tuple[str, ModelConfig]:
+    """`LABEL=KEY=VALUE[,KEY=VALUE...]` as a label and `model`'s default config with those
+    overrides, parsed and checked the way `vgiga train --set` does."""
     label, sep, rest = text.partition("=")
     if not sep or not label:
-        raise ValueError(f"--shape {text!r}: expected LABEL=KEY=VALUE[,KEY=VALUE...] "
-                         "(or LABEL= for the defaults)")
-    overrides: dict[str, int | float | bool] = {}
-    for item in filter(None, rest.split(",")):
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise ValueError(f"--shape {text!r}: {item!r} is not KEY=VALUE")
-        overrides[key] = _value(text, value)
-    return label, overrides
-
-
-def _value(text: str, value: str) -> int | float | bool:
-    if value.lower() in ("true", "false"):
-        return value.lower() == "true"
-    for kind in (int, float):
-        try:
-            return kind(value)
-        except ValueError:
-            pass
-    raise ValueError(f"--shape {text!r}: {value!r} is not a number or true/false")
+        raise ConfigError(f"--shape {text!r}: expected LABEL=KEY=VALUE[,KEY=VALUE...] "
+                          "(or LABEL= for the defaults)")
+    try:
+        overrides = parse_overrides([item for item in rest.split(",") if item])
+        cfg = from_dict(ModelConfig, {**to_dict(default_config(model)), **overrides})
+    except ConfigError as e:
+        raise ConfigError(f"--shape {label}: {e}") from e
+    if cfg.name != model:
+        raise ConfigError(f"--shape {label}: name={cfg.name!r}: the model is --model "
+                          f"({model!r})")
+    return label, cfg
 
 
 def main() -> int:
@@ -77,16 +73,17 @@ def main() -> int:
         ap.error(f"--repeats must be at least 1, got {args.repeats}")
     torch.set_num_threads(args.threads)
     try:
-        shapes = [parse_shape(s) for s in (args.shape or DEFAULT_SHAPES)]
-    except ValueError as e:
+        shapes = [parse_shape(args.model, s) for s in (args.shape or DEFAULT_SHAPES)]
+    except ConfigError as e:
         ap.error(str(e))
     models = {"reference": load_model_version(args.reference)}
     with tempfile.TemporaryDirectory() as tmp:
-        for label, overrides in shapes:
+        for label, cfg in shapes:
             try:
                 path = save_random_checkpoint(Path(tmp) / label / "1", args.model, seed=0,
-                                              **overrides)
-            except (ValueError, TypeError) as e:  # ConfigError is a ValueError
+                                              **{k: v for k, v in to_dict(cfg).items()
+                                                 if k != "name"})
+            except ValueError as e:  # a combination the networks refuse (ConfigError too)
                 ap.error(f"--shape {label}: {e}")
             models[label] = load_model_version(path)
         vol = TsdfVolume(demo_tsdf())

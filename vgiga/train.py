@@ -448,7 +448,7 @@ def resume_config(args: Any, saved: TrainConfig) -> TrainConfig:
     if args.augment and not saved.augment:
         differ.append("--augment (the run trains without)")
     if args.set:
-        changed = from_dict(ModelConfig, {**to_dict(saved.model), **_parse_overrides(args.set)})
+        changed = from_dict(ModelConfig, {**to_dict(saved.model), **parse_overrides(args.set)})
         if changed != saved.model:
             differ.append(f"--set {' '.join(args.set)} (not the run's model config)")
     init = getattr(args, "init", None)
@@ -504,7 +504,9 @@ def _load_init_weights(model: GraspModel, src: Path, device: torch.device) -> No
                           f"(a --set changed the architecture?): {exc}") from exc
 
 
-def _parse_overrides(items: list[str]) -> dict[str, Any]:
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """`--set KEY=VALUE` items as a dict (values parsed as JSON, else kept as strings;
+    `from_dict(ModelConfig, ...)` checks keys and types)."""
     out: dict[str, Any] = {}
     for item in items:
         if "=" not in item:
@@ -534,7 +536,7 @@ def build_train_config(args: Any) -> TrainConfig:
         if mcfg.name != args.model:
             raise ConfigError(f"--init {init}: holds a {mcfg.name!r} model, --model is "
                               f"{args.model!r}")
-    overrides = _parse_overrides(args.set)
+    overrides = parse_overrides(args.set)
     if overrides:
         mcfg = from_dict(ModelConfig, {**to_dict(mcfg), **overrides})
     base = TrainConfig(dataset=str(args.dataset), model=mcfg)
