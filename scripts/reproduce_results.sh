@@ -289,3 +289,16 @@ vgiga calibrate "$RUNS/v4ctl69-s0/best" --dataset "$DATA/mixed9" \
 rm -rf docs/results/checkpoints/v4ctl69-s0
 cp -r "$EVAL8/vgiga-cvae-v4ctl69-s0/1" docs/results/checkpoints/v4ctl69-s0
 serve_and_evaluate "$EVAL8" 8835 "$RUNS/eval8" vgiga-cvae-v4ctl69-s0:1
+
+# 15. Stage 2 alone from the committed version 3 (git e0be2d3) with this code, calibrated
+#     and benchmarked on packed: reproduces version 4 (docs/results.md, "Two decoder
+#     candidates"), so the control's gap is in stage 1.
+mkdir -p "$RUNS/v3" && for f in config.json model.safetensors model_card.json model_card.md; do
+  git show "e0be2d3:models/vgiga-cvae/3/$f" > "$RUNS/v3/$f"; done
+vgiga train --dataset "$DATA/mixed9" --selection balanced --model vgiga-cvae \
+    --init "$RUNS/v3" --out "$RUNS/v3s2-s0" --epochs "$EPOCHS" --batch-size 2 \
+    --grasps-per-item 32 --lr 2e-4 --augment --seed 0
+EVAL9="$RUNS/eval-repo9"
+rm -rf "$EVAL9" && cp -r models "$EVAL9"
+vgiga calibrate "$RUNS/v3s2-s0/best" --dataset "$DATA/mixed9" --out "$EVAL9/vgiga-cvae-v3s2-s0/1"
+serve_and_evaluate "$EVAL9" 8845 "$RUNS/eval9" vgiga-cvae-v3s2-s0:1
