@@ -141,6 +141,40 @@ serve_and_evaluate() {
   kill "$pid"
 }
 
+# Version 4's two stages for a candidate NAME, one thread (candidates run side by side):
+# stage 1 on mixed6 (lr 5e-4) into RUNS/NAME6-s0; stage 2 on mixed9 (lr 2e-4) from stage
+# 1's best, kept as docs/results/checkpoints/NAME6-s0, into RUNS/NAME69-s0. Seed 0; the
+# arguments after NAME join the command.
+stage1() {
+  local c=$1
+  shift
+  OMP_NUM_THREADS=1 vgiga train --dataset "$DATA/mixed6" --selection balanced \
+      --model vgiga-cvae --out "$RUNS/${c}6-s0" --epochs "$EPOCHS" --batch-size 2 \
+      --grasps-per-item 32 --lr 5e-4 --augment --seed 0 "$@"
+}
+stage2() {
+  local c=$1
+  shift
+  rm -rf "docs/results/checkpoints/${c}6-s0"
+  cp -r "$RUNS/${c}6-s0/best" "docs/results/checkpoints/${c}6-s0"
+  OMP_NUM_THREADS=1 vgiga train --dataset "$DATA/mixed9" --selection balanced \
+      --model vgiga-cvae --init "docs/results/checkpoints/${c}6-s0" --out "$RUNS/${c}69-s0" \
+      --epochs "$EPOCHS" --batch-size 2 --grasps-per-item 32 --lr 2e-4 --augment --seed 0 "$@"
+}
+
+# Calibrate the stage-2 runs RUNS/RUN/best (on mixed9) into a copy EVAL of models/, as
+# vgiga-cvae-RUN/1, and keep each calibrated checkpoint in docs/results/checkpoints/RUN.
+calibrate_and_keep() {
+  local eval=$1 r
+  shift
+  rm -rf "$eval" && cp -r models "$eval"
+  for r in "$@"; do
+    vgiga calibrate "$RUNS/$r/best" --dataset "$DATA/mixed9" --out "$eval/vgiga-cvae-$r/1"
+    rm -rf "docs/results/checkpoints/$r"
+    cp -r "$eval/vgiga-cvae-$r/1" "docs/results/checkpoints/$r"
+  done
+}
+
 # 8. A second fast run (not shipped; docs/results.md, "A second fast run on more data"):
 #    the shapes and recipe of step 7, from scratch on all of seed 9 (pile9 / packed9 of
 #    step 4, 400 scenes each: 1.31x version 1's balanced points). One run, two threads.
@@ -244,33 +278,12 @@ serve_and_evaluate "$EVAL6" 8815 "$RUNS/eval6" vgiga-cvae-mid69-s0:1
 #     1s, on the idle machine), calibrated on mixed9 and benchmarked (version 4 ran on the
 #     same scenes in step 11). l16: version 4's shapes with latent 16; b4: latent 16, 4
 #     blocks, z before block 2. Speed of the shapes: python benchmarks/bench_shapes.py.
-declare -A CAND=([l16]="--set latent_dim=16"
-                 [b4]="--set latent_dim=16 --set n_blocks=4 --set latent_block=1")
-for c in l16 b4; do
-  # shellcheck disable=SC2086
-  OMP_NUM_THREADS=1 vgiga train --dataset "$DATA/mixed6" --selection balanced \
-      --model vgiga-cvae --out "$RUNS/${c}6-s0" --epochs "$EPOCHS" --batch-size 2 \
-      --grasps-per-item 32 --lr 5e-4 --augment --seed 0 ${CAND[$c]} &
-done
-wait
-for c in l16 b4; do
-  rm -rf "docs/results/checkpoints/${c}6-s0"
-  cp -r "$RUNS/${c}6-s0/best" "docs/results/checkpoints/${c}6-s0"
-  # shellcheck disable=SC2086
-  OMP_NUM_THREADS=1 vgiga train --dataset "$DATA/mixed9" --selection balanced \
-      --model vgiga-cvae --init "docs/results/checkpoints/${c}6-s0" --out "$RUNS/${c}69-s0" \
-      --epochs "$EPOCHS" --batch-size 2 --grasps-per-item 32 --lr 2e-4 --augment --seed 0 \
-      ${CAND[$c]} &
-done
-wait
+L16=(--set latent_dim=16)
+B4=(--set latent_dim=16 --set n_blocks=4 --set latent_block=1)
+stage1 l16 "${L16[@]}" & stage1 b4 "${B4[@]}" & wait
+stage2 l16 "${L16[@]}" & stage2 b4 "${B4[@]}" & wait
 EVAL7="$RUNS/eval-repo7"
-rm -rf "$EVAL7" && cp -r models "$EVAL7"
-for c in l16 b4; do
-  vgiga calibrate "$RUNS/${c}69-s0/best" --dataset "$DATA/mixed9" \
-      --out "$EVAL7/vgiga-cvae-${c}69-s0/1"
-  rm -rf "docs/results/checkpoints/${c}69-s0"
-  cp -r "$EVAL7/vgiga-cvae-${c}69-s0/1" "docs/results/checkpoints/${c}69-s0"
-done
+calibrate_and_keep "$EVAL7" l1669-s0 b469-s0
 serve_and_evaluate "$EVAL7" 8825 "$RUNS/eval7" vgiga-cvae-l1669-s0:1 vgiga-cvae-b469-s0:1
 
 # 14. Control for steps 10-13 (docs/results.md, "Two decoder candidates"): version 4's own
@@ -302,3 +315,43 @@ EVAL9="$RUNS/eval-repo9"
 rm -rf "$EVAL9" && cp -r models "$EVAL9"
 vgiga calibrate "$RUNS/v3s2-s0/best" --dataset "$DATA/mixed9" --out "$EVAL9/vgiga-cvae-v3s2-s0/1"
 serve_and_evaluate "$EVAL9" 8845 "$RUNS/eval9" vgiga-cvae-v3s2-s0:1
+
+# 16. Stage 1's code against version 3's (git e0be2d3, checked out in a worktree): 30
+#     steps of step 14's run with each, on the same data, one thread each. Every training
+#     and validation loss agrees to the last digit; only val_acc differs (e0be2d3 also
+#     scored a group's filler rows). So today's stage 1 is version 3's, and the control's
+#     gap (step 14) is the run's draw: step 1's regenerated mixed6 differs from version 3's
+#     by one positive, and a different float summation order diverges the same way.
+rm -rf "$RUNS/code-e0be2d3" && git worktree add -f "$RUNS/code-e0be2d3" e0be2d3
+for side in today e0be2d3; do
+  rm -rf "$RUNS/codecheck-$side"
+  root=$PWD; [ "$side" = today ] || root="$RUNS/code-e0be2d3"
+  (cd "$root" && OMP_NUM_THREADS=1 PYTHONPATH="$root:$root/proto" python -m vgiga.cli train \
+      --dataset "$DATA/mixed6" --selection balanced --model vgiga-cvae \
+      --out "$RUNS/codecheck-$side" --epochs 1 --batch-size 2 --grasps-per-item 32 \
+      --lr 5e-4 --augment --seed 0 --max-steps-per-epoch 30) &
+done
+wait
+python - "$RUNS/codecheck-today/metrics.csv" "$RUNS/codecheck-e0be2d3/metrics.csv" <<'PY'
+import csv, sys
+a, b = (next(csv.DictReader(open(p))) for p in sys.argv[1:])
+keys = [k for k in a if "loss" in k and k in b]
+print("losses equal:", all(a[k] == b[k] for k in keys), f"({len(keys)} terms)")
+print("val_acc:", a["val_acc"], "(today)", b["val_acc"], "(e0be2d3)")
+PY
+git worktree remove --force "$RUNS/code-e0be2d3"
+
+# 17. Decoders on version 4's frozen encoder (docs/results.md, "Decoders on version 4's
+#     encoder"): `--init-encoder models/vgiga-cvae/4 --freeze-encoder`, version 4's recipe
+#     otherwise (stage 1 mixed6 lr 5e-4, stage 2 mixed9 lr 2e-4, seed 0), side by side with
+#     OMP_NUM_THREADS=1 (~10 minutes a stage: the encoder's backward pass is gone). fzmid:
+#     the mid shapes (latent 16, 3 blocks, z before block 3); fzv4: version 4's own shapes
+#     (the control). Calibrated on mixed9 and benchmarked on step 11's scenes.
+V4ENC=(--init-encoder models/vgiga-cvae/4 --freeze-encoder)
+stage1 fzmid "${V4ENC[@]}" --set latent_dim=16 --set n_blocks=3 --set latent_block=2 &
+stage1 fzv4 "${V4ENC[@]}" &
+wait
+stage2 fzmid --freeze-encoder & stage2 fzv4 --freeze-encoder & wait
+EVAL10="$RUNS/eval-repo10"
+calibrate_and_keep "$EVAL10" fzmid69-s0 fzv469-s0
+serve_and_evaluate "$EVAL10" 8855 "$RUNS/eval10" vgiga-cvae-fzmid69-s0:1 vgiga-cvae-fzv469-s0:1

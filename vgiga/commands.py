@@ -40,6 +40,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "models/vgiga/4; same registry model) instead of a fresh "
                         "initialisation: fine-tuning; epoch 0 of metrics.csv is its "
                         "validation on this run's split")
+    p.add_argument("--init-encoder", default=None, metavar="MODEL_DIR",
+                   help="start the encoder only from this model version's (any registry "
+                        "model with the same encoder shapes); the decoders start fresh "
+                        "and may have other shapes")
+    p.add_argument("--freeze-encoder", action="store_true",
+                   help="keep the encoder from --init or --init-encoder fixed: only the "
+                        "decoders train")
     p.add_argument("--teacher", default=None, metavar="MODEL_DIR",
                    help="distil the encoder from this model version's (frozen) encoder: "
                         "the planes' normalised squared difference joins the loss (same "

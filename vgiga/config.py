@@ -218,8 +218,23 @@ class TrainConfig:
     # loss of every training step (a smaller encoder learns the larger one's features)
     teacher: str | None = None
     teacher_weight: float = 1.0
+    # start the encoder (only) from this model version's encoder weights (the same encoder
+    # shapes: c_dim, unet_depth, unet_start_filters, shared_unet); the decoders start fresh
+    # and may have other shapes
+    init_encoder: str | None = None
+    # keep the encoder's weights fixed (from init or init_encoder): only the decoders train
+    freeze_encoder: bool = False
 
     def validate(self) -> None:
+        if self.init and self.init_encoder:
+            raise ConfigError("TrainConfig: init (all weights) and init_encoder (the encoder's) "
+                              "exclude each other")
+        if self.freeze_encoder and not (self.init or self.init_encoder):
+            raise ConfigError("TrainConfig.freeze_encoder needs init or init_encoder (a frozen "
+                              "encoder would keep its random initialisation)")
+        if self.freeze_encoder and self.teacher:
+            raise ConfigError("TrainConfig: freeze_encoder and teacher exclude each other (a "
+                              "frozen encoder cannot learn the teacher's planes)")
         if self.teacher_weight < 0:
             raise ConfigError(f"TrainConfig.teacher_weight must be >= 0, got "
                               f"{self.teacher_weight}")

@@ -227,6 +227,8 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False,
     arrays = read_dataset(Path(cfg.dataset), cfg.selection)
     teacher, teacher_card = (_load_teacher(Path(cfg.teacher), cfg.model, device)
                              if cfg.teacher else (None, None))
+    enc_weights = (_read_init_encoder(Path(cfg.init_encoder), cfg.model)
+                   if cfg.init_encoder and not resume else None)
     if resume:
         _check_same_data(out, arrays.manifest, cfg.dataset)
         if cfg.epochs == done:
@@ -238,12 +240,19 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False,
 
     torch.manual_seed(cfg.seed)
     model = build_model(cfg.model).to(device)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     rows: list[dict[str, Any]] = []
     best_acc = -1.0
-    init_card = _init_provenance(cfg, out, resume)
+    init_card = _init_provenance(cfg.init, out, resume, INIT)
+    enc_card = _init_provenance(cfg.init_encoder, out, resume, INIT_ENCODER)
     if cfg.init and not resume:
         _load_init_weights(model, Path(cfg.init), device)
+    if enc_weights is not None:
+        model.encoder.load_state_dict({k: v.to(device) for k, v in enc_weights.items()})
+    if cfg.freeze_encoder:
+        for p in model.encoder.parameters():
+            p.requires_grad_(False)
+    # a frozen encoder's weights are not the optimiser's (no state, no updates)
+    opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=cfg.lr)
     if resume:
         state = json.loads((out / "last" / STATE).read_text())
         weights = load_file(str(out / "last" / "model.safetensors"))
@@ -279,11 +288,14 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False,
             "training_data": data_card,
             "train_config": dict(to_dict(cfg), dataset=data_card["dataset"],
                                  init=init_card["model"] if init_card else None,
+                                 init_encoder=enc_card["model"] if enc_card else None,
                                  teacher=teacher_card["model"] if teacher_card else None),
             "metrics": {"epoch": row["epoch"], **{k: v for k, v in row.items()
                                                  if k != "epoch"}, "best_val_acc": best_acc}}
         if init_card:
             c["initialised_from"] = init_card
+        if enc_card:
+            c["encoder_initialised_from"] = enc_card
         if teacher_card:
             c["encoder_distilled_from"] = teacher_card
         return c
@@ -379,6 +391,8 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False,
 
 
 INIT = "init.json"
+INIT_ENCODER = "init_encoder.json"
+ENCODER_SHAPE = ("c_dim", "unet_depth", "unet_start_filters", "shared_unet")
 
 
 def distill_loss(planes: torch.Tensor | None, teacher: torch.nn.Module,
@@ -440,13 +454,16 @@ def resume_config(args: Any, saved: TrainConfig) -> TrainConfig:
              "max_steps_per_epoch": args.max_steps_per_epoch,
              "grasps_per_item": args.grasps_per_item,
              "teacher": getattr(args, "teacher", None),
-             "teacher_weight": getattr(args, "teacher_weight", None)}
+             "teacher_weight": getattr(args, "teacher_weight", None),
+             "init_encoder": getattr(args, "init_encoder", None)}
     differ = [f"--{k.replace('_', '-')} {v!r} (the run has {getattr(saved, k)!r})"
               for k, v in given.items() if v is not None and v != getattr(saved, k)]
     if args.model != saved.model.name:
         differ.append(f"--model {args.model!r} (the run trains {saved.model.name!r})")
     if args.augment and not saved.augment:
         differ.append("--augment (the run trains without)")
+    if getattr(args, "freeze_encoder", False) and not saved.freeze_encoder:
+        differ.append("--freeze-encoder (the run trains its encoder)")
     if args.set:
         changed = from_dict(ModelConfig, {**to_dict(saved.model), **parse_overrides(args.set)})
         if changed != saved.model:
@@ -465,17 +482,19 @@ def resume_config(args: Any, saved: TrainConfig) -> TrainConfig:
     return cfg
 
 
-def _init_provenance(cfg: TrainConfig, out: Path, resume: bool) -> dict[str, Any] | None:
-    """Where the initial weights came from (recorded in every card of the run): the
-    init model's name/version, digest and training data. Kept in RUN_DIR/init.json so a
-    resumed run does not need the init directory any more."""
-    if not cfg.init:
+def _init_provenance(init: str | None, out: Path, resume: bool,
+                     record: str) -> dict[str, Any] | None:
+    """Where initial weights came from (recorded in every card of the run): the init
+    model's name/version, digest and training data. Kept in RUN_DIR/`record` so a resumed
+    run does not need the init directory any more."""
+    if not init:
         return None
-    if resume and (out / INIT).is_file():
-        return json.loads((out / INIT).read_text())
-    src = Path(cfg.init)
+    if resume and (out / record).is_file():
+        return json.loads((out / record).read_text())
+    flag = "--init" if record == INIT else "--init-encoder"
+    src = Path(init)
     if not (src / "config.json").is_file():
-        raise FileNotFoundError(f"--init {src}: not a model version directory (no "
+        raise FileNotFoundError(f"{flag} {src}: not a model version directory (no "
                                 f"config.json)")
     from vgiga.checkpoint import CARD_JSON, sha256_file
 
@@ -484,10 +503,28 @@ def _init_provenance(cfg: TrainConfig, out: Path, resume: bool) -> dict[str, Any
             "sha256": sha256_file(src / "model.safetensors"),
             "training_data": card.get("training_data"),
             "train_config": card.get("train_config"),
-            "initialised_from": card.get("initialised_from")}
+            "initialised_from": card.get("initialised_from"),
+            "encoder_initialised_from": card.get("encoder_initialised_from")}
     out.mkdir(parents=True, exist_ok=True)
-    _atomic_text(out / INIT, json.dumps(prov, indent=2) + "\n")
+    _atomic_text(out / record, json.dumps(prov, indent=2) + "\n")
     return prov
+
+
+def _read_init_encoder(src: Path, student: ModelConfig) -> dict[str, torch.Tensor]:
+    """The encoder weights of model version `src` (any registry model whose encoder has
+    the run's shapes), for the run's encoder; the run's decoders start fresh."""
+    from vgiga.checkpoint import CheckpointError, load_model_version
+
+    try:
+        init = load_model_version(src)
+    except CheckpointError as exc:
+        raise ConfigError(f"--init-encoder: {exc}") from exc
+    differ = [f"{k} {getattr(init.model.cfg, k)} (this run: {getattr(student, k)})"
+              for k in ENCODER_SHAPE if getattr(init.model.cfg, k) != getattr(student, k)]
+    if differ:
+        raise ConfigError(f"--init-encoder {src}: its encoder has other shapes: "
+                          f"{', '.join(differ)}")
+    return init.model.encoder.state_dict()
 
 
 def _load_init_weights(model: GraspModel, src: Path, device: torch.device) -> None:
@@ -546,9 +583,11 @@ def build_train_config(args: Any) -> TrainConfig:
               "max_steps_per_epoch": args.max_steps_per_epoch,
               "grasps_per_item": args.grasps_per_item, "init": init,
               "teacher": getattr(args, "teacher", None),
-              "teacher_weight": getattr(args, "teacher_weight", None)}
+              "teacher_weight": getattr(args, "teacher_weight", None),
+              "init_encoder": getattr(args, "init_encoder", None)}
     cfg = dataclasses.replace(base, **{k: v for k, v in fields.items() if v is not None},
-                              augment=bool(args.augment))
+                              augment=bool(args.augment),
+                              freeze_encoder=bool(getattr(args, "freeze_encoder", False)))
     cfg.validate()
     return cfg
 

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import pytest
+import torch
 from safetensors.torch import load_file
 
 from vgiga.checkpoint import load_model_version
@@ -360,3 +361,57 @@ def test_train_distils_the_encoder_from_a_teacher(tiny_dataset, tmp_path, capsys
     assert _train(tiny_dataset, tmp_path / "no", "--teacher", str(tmp_path / "none")) == 2
     assert "--teacher" in capsys.readouterr().err
     assert not (tmp_path / "no").exists()
+
+
+def test_train_init_encoder_copies_and_freezes_only_the_encoder(tiny_dataset, tmp_path,
+                                                                 capsys):
+    """--init-encoder takes the encoder of another model version (another registry model,
+    other decoder shapes) and leaves the decoders fresh; --freeze-encoder keeps it bit for
+    bit through training and resume while the decoders learn; the cards name the source;
+    an encoder of other shapes, or a frozen encoder with nothing to start from, is refused
+    before anything is written."""
+    from vgiga.checkpoint import save_random_checkpoint
+
+    src = save_random_checkpoint(tmp_path / "models" / "g" / "2", "giga", seed=5, c_dim=8,
+                                 unet_start_filters=8, hidden=32, n_blocks=2)
+    enc = {k: v for k, v in load_file(str(src / "model.safetensors")).items()
+           if k.startswith("encoder.")}
+    out = tmp_path / "run"
+    assert _train(tiny_dataset, out, "--epochs", "1", "--init-encoder", str(src),
+                  "--freeze-encoder", "--lr", "3e-3") == 0
+    assert _train(tiny_dataset, out, "--epochs", "2", "--resume") == 0
+    fresh = tmp_path / "fresh"
+    assert _train(tiny_dataset, fresh, "--epochs", "1", "--lr", "3e-3") == 0
+    last = load_file(str(out / "last" / "model.safetensors"))
+    start = load_file(str(fresh / "last" / "model.safetensors"))
+    assert all(torch.equal(last[k], v) for k, v in enc.items())
+    moved = [k for k in last if not k.startswith("encoder.") and not torch.equal(
+        last[k], start[k])]
+    assert moved  # the decoders trained
+    card = json.loads((out / "last" / "model_card.json").read_text())
+    assert card["encoder_initialised_from"]["model"] == "g/2"
+    assert card["encoder_initialised_from"]["sha256"] == load_model_version(src).digest
+    assert card["train_config"]["init_encoder"] == "g/2"
+    assert card["train_config"]["freeze_encoder"] is True
+    assert str(tmp_path) not in json.dumps(card)
+    # not frozen: the encoder starts from the source and then trains
+    thawed = tmp_path / "thawed"
+    assert _train(tiny_dataset, thawed, "--epochs", "1", "--init-encoder", str(src),
+                  "--lr", "3e-3") == 0
+    w = load_file(str(thawed / "last" / "model.safetensors"))
+    assert any(not torch.equal(w[k], v) for k, v in enc.items())
+
+    capsys.readouterr()
+    wide = save_random_checkpoint(tmp_path / "models" / "w" / "1", "vgiga", seed=5,
+                                  c_dim=8, unet_start_filters=16, hidden=16)
+    assert _train(tiny_dataset, tmp_path / "no", "--init-encoder", str(wide)) == 2
+    assert "unet_start_filters 16 (this run: 8)" in capsys.readouterr().err
+    assert _train(tiny_dataset, tmp_path / "no", "--freeze-encoder") == 2
+    assert "freeze_encoder needs init or init_encoder" in capsys.readouterr().err
+    assert _train(tiny_dataset, tmp_path / "no", "--init-encoder", str(src), "--init",
+                  str(wide)) == 2
+    assert "exclude each other" in capsys.readouterr().err
+    assert not (tmp_path / "no").exists()
+    # resume refuses a flag the run did not have
+    assert _train(tiny_dataset, fresh, "--epochs", "2", "--resume", "--freeze-encoder") == 2
+    assert "--freeze-encoder" in capsys.readouterr().err
