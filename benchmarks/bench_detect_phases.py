@@ -1,7 +1,7 @@
 """The n = 10 detect benchmark repeated over time, for a machine whose speed drifts.
 
-    python benchmarks/bench_detect_phases.py [--model models/vgiga-cvae/4] [--minutes 60]
-        [--every 120] [--log runs/bench_phases.jsonl] [--target-ms 60]
+    python benchmarks/bench_detect_phases.py [--model models/vgiga-cvae/4 [--model ...]]
+        [--minutes 60] [--every 120] [--log runs/bench_phases.jsonl] [--target-ms 60]
 
 The development machine is a shared VM whose speed moves by up to 2x within minutes (the
 single-threaded numpy post-processing alone takes 3.5 ms in one minute and 7 ms in the
@@ -13,7 +13,9 @@ runs in the log of the same model version, thread count and CPU (other runs in a
 log are left out of it, and the summary says how many): the median and range of the
 factored path's p50, how many runs meet `--target-ms` (issue 4: n = 10 p50 <= 60 ms),
 and the factored / straightforward ratio (both measured interleaved in each run, so the
-ratio is the phase-independent figure).
+ratio is the phase-independent figure). Given several `--model`s, each cycle runs each of
+them, one after the other, and the end adds every model's p50 over the first model's in
+the same cycle (the machine's phase mostly cancels in that ratio too).
 """
 
 from __future__ import annotations
@@ -66,7 +68,8 @@ def same_setup(run: dict, like: dict) -> bool:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--model", type=Path, default=Path("models/vgiga-cvae/4"))
+    ap.add_argument("--model", type=Path, action="append", default=None,
+                    help="model version directory (repeatable; default models/vgiga-cvae/4)")
     ap.add_argument("--minutes", type=float, default=60.0)
     ap.add_argument("--every", type=float, default=120.0, help="seconds between run starts")
     ap.add_argument("--repeats", type=int, default=20)
@@ -74,28 +77,43 @@ def main() -> int:
     ap.add_argument("--log", type=Path, default=Path("runs/bench_phases.jsonl"))
     ap.add_argument("--target-ms", type=float, default=60.0)
     args = ap.parse_args()
+    models = args.model or [Path("models/vgiga-cvae/4")]
+    if len({m.resolve() for m in models}) < len(models):
+        ap.error("--model: each model version once")
     args.log.parent.mkdir(parents=True, exist_ok=True)
     end = time.time() + args.minutes * 60
+    cycles: list[list[dict]] = []
     while True:
         start = time.time()
-        run = one_run(args.model, args.repeats, args.threads)
-        with args.log.open("a") as f:
-            f.write(json.dumps(run) + "\n")
-        fast, slow = row(run, "factored"), row(run, "straightforward")
-        print(f"{time.strftime('%H:%M:%S', time.localtime(run['time']))} sgemm "
-              f"{run['sgemm_gflops']:4.0f} GFLOP/s  factored p50 {fast['p50_ms']:6.1f} ms  "
-              f"straightforward {slow['p50_ms']:6.1f} ms  ratio "
-              f"{fast['p50_ms'] / slow['p50_ms']:.2f}  same grasps {fast['same_grasps']}",
-              flush=True)
+        cycle = []
+        for model in models:
+            run = one_run(model, args.repeats, args.threads)
+            with args.log.open("a") as f:
+                f.write(json.dumps(run) + "\n")
+            cycle.append(run)
+            fast, slow = row(run, "factored"), row(run, "straightforward")
+            print(f"{time.strftime('%H:%M:%S', time.localtime(run['time']))} {run['model']} "
+                  f"sgemm {run['sgemm_gflops']:4.0f} GFLOP/s  factored p50 "
+                  f"{fast['p50_ms']:6.1f} ms  straightforward {slow['p50_ms']:6.1f} ms  "
+                  f"ratio {fast['p50_ms'] / slow['p50_ms']:.2f}  same grasps "
+                  f"{fast['same_grasps']}", flush=True)
+        cycles.append(cycle)
         if time.time() + args.every > end:
             break
         time.sleep(max(0.0, start + args.every - time.time()))
     logged = [json.loads(line) for line in args.log.read_text().splitlines() if line.strip()]
-    runs = [r for r in logged if same_setup(r, run)]
-    if len(runs) < len(logged):
-        print(f"({len(logged) - len(runs)} runs in {args.log} of another model, thread count "
-              "or CPU are left out)")
-    print(f"{run['model']}, {run['threads']} threads: " + summary(runs, args.target_ms))
+    for like in cycles[-1]:
+        runs = [r for r in logged if same_setup(r, like)]
+        if len(runs) < len(logged):
+            print(f"({len(logged) - len(runs)} runs in {args.log} of another model, thread "
+                  "count or CPU are left out)")
+        print(f"{like['model']}, {like['threads']} threads: " + summary(runs, args.target_ms))
+    for i in range(1, len(models)):
+        rel = np.array([row(c[i], "factored")["p50_ms"] / row(c[0], "factored")["p50_ms"]
+                        for c in cycles])
+        print(f"{cycles[0][i]['model']} / {cycles[0][0]['model']}, factored p50 in the same "
+              f"cycle, {len(rel)} cycles of this run: median {np.median(rel):.2f} (range "
+              f"{rel.min():.2f}-{rel.max():.2f})")
     return 0
 
 
