@@ -40,6 +40,6 @@ def test_two_models_run_in_each_cycle_and_compare(tmp_path: Path) -> None:
     assert "vgiga-cvae-fast/1, 1 threads: 1 runs" in res.stdout
     assert "giga/4, 1 threads: 1 runs" in res.stdout
     assert "giga/4 / vgiga-cvae-fast/1, factored p50 in the same cycle, 1 cycles" in res.stdout
-    res = subprocess.run(cmd[:4] + ["--model", fast] + cmd[6:], capture_output=True, text=True,
+    res = subprocess.run([*cmd[:4], "--model", fast, *cmd[6:]], capture_output=True, text=True,
                          timeout=60, cwd=ROOT)
     assert res.returncode == 2 and "each model version once" in res.stderr
