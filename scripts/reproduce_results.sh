@@ -355,3 +355,14 @@ stage2 fzmid --freeze-encoder & stage2 fzv4 --freeze-encoder & wait
 EVAL10="$RUNS/eval-repo10"
 calibrate_and_keep "$EVAL10" fzmid69-s0 fzv469-s0
 serve_and_evaluate "$EVAL10" 8855 "$RUNS/eval10" vgiga-cvae-fzmid69-s0:1 vgiga-cvae-fzv469-s0:1
+
+# 18. Two blocks after z on version 4's frozen encoder (docs/results.md, "Decoders on
+#     version 4's encoder"), as step 17: fz23 (latent 16, 3 blocks, z before block 2) and
+#     fz24 (latent 16, 4 blocks, z before block 3).
+stage1 fz23 "${V4ENC[@]}" --set latent_dim=16 --set n_blocks=3 --set latent_block=1 &
+stage1 fz24 "${V4ENC[@]}" --set latent_dim=16 --set n_blocks=4 --set latent_block=2 &
+wait
+stage2 fz23 --freeze-encoder & stage2 fz24 --freeze-encoder & wait
+EVAL11="$RUNS/eval-repo11"
+calibrate_and_keep "$EVAL11" fz2369-s0 fz2469-s0
+serve_and_evaluate "$EVAL11" 8865 "$RUNS/eval11" vgiga-cvae-fz2369-s0:1 vgiga-cvae-fz2469-s0:1
