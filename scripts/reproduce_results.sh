@@ -366,3 +366,9 @@ stage2 fz23 --freeze-encoder & stage2 fz24 --freeze-encoder & wait
 EVAL11="$RUNS/eval-repo11"
 calibrate_and_keep "$EVAL11" fz2369-s0 fz2469-s0
 serve_and_evaluate "$EVAL11" 8865 "$RUNS/eval11" vgiga-cvae-fz2369-s0:1 vgiga-cvae-fz2469-s0:1
+# Version 5, the default (the latest vgiga-cvae version): fz24, calibrated the same way
+# (docs/results.md, "Decoders on version 4's encoder"; speed: docs/model_core.md,
+# "2026-12-21", python benchmarks/bench_detect_phases.py --model models/vgiga-cvae/5
+# --model models/vgiga-cvae/4 --minutes 16).
+rm -rf models/vgiga-cvae/5
+vgiga calibrate "$RUNS/fz2469-s0/best" --dataset "$DATA/mixed9" --out models/vgiga-cvae/5

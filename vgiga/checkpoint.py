@@ -111,6 +111,27 @@ def _state_tensors(model: torch.nn.Module) -> dict[str, torch.Tensor]:
             for k, v in model.state_dict().items()}
 
 
+PROVENANCE = (("initialised_from", "all weights from"),
+              ("encoder_initialised_from", "the encoder from"),
+              ("encoder_distilled_from", "the encoder distilled from"))
+
+
+def provenance_lines(card: dict[str, Any], depth: int = 0) -> list[str]:
+    """Markdown lines for where a card's weights came from, following `initialised_from`
+    back (each source's own sources one level deeper)."""
+    ind = "  " * depth
+    out = []
+    if (card.get("train_config") or {}).get("freeze_encoder"):
+        out.append(f"{ind}- the encoder was kept fixed in training (freeze_encoder)")
+    for key, label in PROVENANCE:
+        src = card.get(key)
+        if isinstance(src, dict):
+            out.append(f"{ind}- {label} `{src.get('model')}` (sha256 `{src.get('sha256')}`)")
+            if key == "initialised_from" and depth < 8:
+                out += provenance_lines(src, depth + 1)
+    return out
+
+
 def render_card_md(card: dict[str, Any]) -> str:
     """Human-readable model card from the card dict."""
     lines = [f"# Model card: {card.get('name', '?')} version {card.get('version', '?')}", ""]
@@ -123,6 +144,9 @@ def render_card_md(card: dict[str, Any]) -> str:
     if card.get("departures_from_paper"):
         lines += ["## Departures from the paper / GIGA", ""]
         lines += [f"- {d}" for d in card["departures_from_paper"]] + [""]
+    prov = provenance_lines(card)
+    if prov:
+        lines += ["## Provenance", "", *prov, ""]
     if card.get("val_acc_definition"):
         lines += ["## Validation accuracy", "", str(card["val_acc_definition"]), ""]
     if card.get("metrics"):

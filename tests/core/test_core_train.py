@@ -393,6 +393,8 @@ def test_train_init_encoder_copies_and_freezes_only_the_encoder(tiny_dataset, tm
     assert card["encoder_initialised_from"]["sha256"] == load_model_version(src).digest
     assert card["train_config"]["init_encoder"] == "g/2"
     assert card["train_config"]["freeze_encoder"] is True
+    md = (out / "last" / "model_card.md").read_text()
+    assert "the encoder from `g/2`" in md and "kept fixed in training" in md
     assert str(tmp_path) not in json.dumps(card)
     # not frozen: the encoder starts from the source and then trains
     thawed = tmp_path / "thawed"
