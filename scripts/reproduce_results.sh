@@ -372,3 +372,20 @@ serve_and_evaluate "$EVAL11" 8865 "$RUNS/eval11" vgiga-cvae-fz2369-s0:1 vgiga-cv
 # --model models/vgiga-cvae/4 --minutes 16).
 rm -rf models/vgiga-cvae/5
 vgiga calibrate "$RUNS/fz2469-s0/best" --dataset "$DATA/mixed9" --out models/vgiga-cvae/5
+
+# 19. Diversity of version 5 beside version 4 (docs/results.md, "Decoders on version 4's
+#     encoder"), step 6's scenes; fz23 on the same cached ground truth.
+rm -rf "$EVAL11/vgiga-cvae/5" && cp -r models/vgiga-cvae/5 "$EVAL11/vgiga-cvae/5"
+vgiga serve --models "$EVAL11" --host 127.0.0.1 --http-port 8885 --grpc-port 8886 &
+pid=$!
+sleep 20
+for kind in packed pile; do
+  rm -rf "$RUNS/div5-$kind" && mkdir -p "$RUNS/div5-$kind"
+  [ -d "$RUNS/div-$kind/gt" ] && cp -r "$RUNS/div-$kind/gt" "$RUNS/div5-$kind/"
+  vgiga diversity --server http://127.0.0.1:8885 --scene "$kind" --model giga \
+      --model vgiga-cvae:4 --model vgiga-cvae:5 --scenes 4 --out "$RUNS/div5-$kind"
+  mkdir -p "$RUNS/div23-$kind" && cp -r "$RUNS/div5-$kind/gt" "$RUNS/div23-$kind/"
+  vgiga diversity --server http://127.0.0.1:8885 --scene "$kind" --model giga \
+      --model vgiga-cvae-fz2369-s0:1 --scenes 4 --out "$RUNS/div23-$kind"
+done
+kill "$pid"
