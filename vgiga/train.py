@@ -242,8 +242,8 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False,
     model = build_model(cfg.model).to(device)
     rows: list[dict[str, Any]] = []
     best_acc = -1.0
-    init_card = _init_provenance(cfg.init, out, resume, INIT)
-    enc_card = _init_provenance(cfg.init_encoder, out, resume, INIT_ENCODER)
+    init_card = _init_provenance(cfg.init, out, resume, INIT, "--init")
+    enc_card = _init_provenance(cfg.init_encoder, out, resume, INIT_ENCODER, "--init-encoder")
     if cfg.init and not resume:
         _load_init_weights(model, Path(cfg.init), device)
     if enc_weights is not None:
@@ -482,16 +482,15 @@ def resume_config(args: Any, saved: TrainConfig) -> TrainConfig:
     return cfg
 
 
-def _init_provenance(init: str | None, out: Path, resume: bool,
-                     record: str) -> dict[str, Any] | None:
-    """Where initial weights came from (recorded in every card of the run): the init
-    model's name/version, digest and training data. Kept in RUN_DIR/`record` so a resumed
-    run does not need the init directory any more."""
+def _init_provenance(init: str | None, out: Path, resume: bool, record: str,
+                     flag: str) -> dict[str, Any] | None:
+    """Where initial weights came from (`flag`'s model version, recorded in every card of
+    the run): its name/version, digest and training data. Kept in RUN_DIR/`record` so a
+    resumed run does not need the init directory any more."""
     if not init:
         return None
     if resume and (out / record).is_file():
         return json.loads((out / record).read_text())
-    flag = "--init" if record == INIT else "--init-encoder"
     src = Path(init)
     if not (src / "config.json").is_file():
         raise FileNotFoundError(f"{flag} {src}: not a model version directory (no "
