@@ -322,13 +322,14 @@ serve_and_evaluate "$EVAL9" 8845 "$RUNS/eval9" vgiga-cvae-v3s2-s0:1
 #     scored a group's filler rows). So today's stage 1 is version 3's, and the control's
 #     gap (step 14) is the run's draw: step 1's regenerated mixed6 differs from version 3's
 #     by one positive, and a different float summation order diverges the same way.
-rm -rf "$RUNS/code-e0be2d3" && git worktree add -f "$RUNS/code-e0be2d3" e0be2d3
+data_abs=$(cd "$DATA" && pwd) runs_abs=$(cd "$RUNS" && pwd)  # each side runs in its own tree
+rm -rf "$runs_abs/code-e0be2d3" && git worktree add -f "$runs_abs/code-e0be2d3" e0be2d3
 for side in today e0be2d3; do
-  rm -rf "$RUNS/codecheck-$side"
-  root=$PWD; [ "$side" = today ] || root="$RUNS/code-e0be2d3"
+  rm -rf "$runs_abs/codecheck-$side"
+  root=$PWD; [ "$side" = today ] || root="$runs_abs/code-e0be2d3"
   (cd "$root" && OMP_NUM_THREADS=1 PYTHONPATH="$root:$root/proto" python -m vgiga.cli train \
-      --dataset "$DATA/mixed6" --selection balanced --model vgiga-cvae \
-      --out "$RUNS/codecheck-$side" --epochs 1 --batch-size 2 --grasps-per-item 32 \
+      --dataset "$data_abs/mixed6" --selection balanced --model vgiga-cvae \
+      --out "$runs_abs/codecheck-$side" --epochs 1 --batch-size 2 --grasps-per-item 32 \
       --lr 5e-4 --augment --seed 0 --max-steps-per-epoch 30) &
 done
 wait
