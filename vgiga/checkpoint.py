@@ -3,9 +3,11 @@
 A model version directory `models/<name>/<version>/` holds:
 
 - `model.safetensors`: the weights (float32); never a pickle, and loading refuses a
-  directory that contains pickle-format files;
+  directory that contains pickle-format files (by suffix and by content); in the model
+  repository, any file besides these four is refused (`VERSION_FILES`);
 - `config.json`: {"format": "vgiga-model", "format_version": 1, "model": <registry
-  name>, "model_config": ModelConfig, "inference": InferenceConfig}; unknown keys fail;
+  name>, "model_config": ModelConfig, "inference": InferenceConfig}; unknown keys fail,
+  and so does a value outside its range (`vgiga.config`, docs/model_core.md);
 - `model_card.json` / `model_card.md`: training data manifest, metrics, the sha256 of
   `model.safetensors`, departures from the paper.
 
@@ -18,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import os
 import re
 import shutil
@@ -283,22 +286,164 @@ class ModelVersion:
                 raise CheckpointError(f"{self.path}: sanity detect gave an invalid grasp {g}")
 
 
-def load_model_version(path: Path) -> ModelVersion:
-    """Load `models/<name>/<version>/`; raises CheckpointError(reason) on any problem."""
+# The files a model-repository version folder may hold; anything else is refused there.
+VERSION_FILES = frozenset({WEIGHTS, CONFIG, CARD_JSON, CARD_MD})
+# A model of this family is ~0.2-0.6 M parameters; 20 M (80 MB of float32) leaves room for
+# far larger ones while refusing a config that would take the server's memory.
+MAX_PARAMETERS = 20_000_000
+MAX_HEADER_BYTES = 16 * 1024 * 1024  # a safetensors header of this family is ~10 KB
+_SAFETENSORS_DTYPES = {"F64": 8, "F32": 4, "F16": 2, "BF16": 2, "I64": 8, "I32": 4, "I16": 2,
+                       "I8": 1, "U8": 1, "BOOL": 1}
+
+
+def pickle_kind(head: bytes) -> str | None:
+    """What pickle-based format a file's first bytes show, else None: a pickle of protocol
+    2-5 starts with 0x80 and its protocol byte, torch.save's zip archive with 'PK\x03\x04'
+    (also an empty or spanned zip), numpy's .npy may hold an object-array pickle."""
+    if len(head) >= 2 and head[0] == 0x80 and 2 <= head[1] <= 5:
+        return f"a pickle (protocol {head[1]})"
+    if head[:4] in (b"PK\x03\x04", b"PK\x05\x06", b"PK\x07\x08"):
+        return "a zip archive (torch.save's format, pickle inside)"
+    if head[:6] == b"\x93NUMPY":
+        return "a numpy .npy file (may hold a pickle)"
+    return None
+
+
+def check_version_files(path: Path, strict: bool) -> None:
+    """Refuse pickle-format files, by suffix and by content. `strict` (a model-repository
+    version folder): refuse every entry that is not one of VERSION_FILES, whatever its
+    name; a training run's checkpoint folder also holds its resume state."""
+    entries = sorted(path.iterdir(), key=lambda p: p.name)
+    bad = []
+    for p in entries:
+        if p.suffix.lower() in PICKLE_SUFFIXES:
+            bad.append(f"{p.name!r} (pickle-format suffix)")
+            continue
+        if p.is_file():
+            try:
+                with open(p, "rb") as f:
+                    kind = pickle_kind(f.read(8))
+            except OSError as exc:
+                raise CheckpointError(f"{p}: cannot be read ({exc.strerror})") from exc
+            if kind:
+                bad.append(f"{p.name!r} ({kind})")
+    if bad:
+        raise CheckpointError(f"{path}: refusing to load a directory with pickle-format "
+                              f"files {', '.join(bad)}; weights must be {WEIGHTS} only")
+    if strict:
+        unknown = [p.name + ("/" if p.is_dir() else "") for p in entries
+                   if p.name not in VERSION_FILES or not p.is_file()]
+        if unknown:
+            raise CheckpointError(f"{path}: unknown entries {unknown}; a version folder "
+                                  f"holds only {sorted(VERSION_FILES)}")
+
+
+def _unreadable(path: Path, why: str) -> CheckpointError:
+    return CheckpointError(f"{path}: not a readable safetensors file ({why})")
+
+
+def safetensors_header(path: Path) -> dict[str, tuple[str, tuple[int, ...]]]:
+    """Name -> (dtype, shape) of every tensor in a safetensors file, from its JSON header
+    alone (8-byte little-endian header length, then the header); nothing is allocated
+    for the tensors. Offsets must tile the data section exactly."""
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        head = f.read(8)
+        if len(head) != 8:
+            raise _unreadable(path, "shorter than 8 bytes")
+        n = int.from_bytes(head, "little")
+        if not 2 <= n <= min(MAX_HEADER_BYTES, size - 8):
+            raise _unreadable(path, f"header length {n}, file size {size}, header limit "
+                              f"{MAX_HEADER_BYTES}")
+        raw = f.read(n)
+    try:
+        header = json.loads(raw)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise _unreadable(path, f"the header is not JSON: {exc}") from exc
+    if not isinstance(header, dict):
+        raise _unreadable(path, "the header is not a JSON object")
+    out: dict[str, tuple[str, tuple[int, ...]]] = {}
+    spans = []
+    for name, info in header.items():
+        if name == "__metadata__":
+            continue
+        try:
+            dtype, shape, (start, end) = info["dtype"], info["shape"], info["data_offsets"]
+            shape = tuple(int(d) for d in shape)
+            ok = (dtype in _SAFETENSORS_DTYPES and all(d >= 0 for d in shape)
+                  and isinstance(start, int) and isinstance(end, int)
+                  and end - start == math.prod(shape) * _SAFETENSORS_DTYPES[dtype])
+        except (KeyError, TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise _unreadable(path, f"header entry {name!r} is malformed: {str(info)[:200]}")
+        out[name] = (dtype, shape)
+        spans.append((start, end))
+    spans.sort()
+    pos = 0
+    for start, end in spans:
+        if start != pos:
+            raise _unreadable(path, "data offsets overlap or leave gaps")
+        pos = end
+    if pos != size - 8 - n:
+        raise _unreadable(path, f"the header describes {pos} bytes of data, the file holds "
+                          f"{size - 8 - n}")
+    return out
+
+
+def meta_shapes(cfg: ModelConfig) -> tuple[dict[str, tuple[int, ...]], int]:
+    """The state-dict shapes and the parameter count of the model `cfg` describes, built
+    on torch's meta device (no memory for the weights)."""
+    with torch.device("meta"):
+        model = build_model(cfg)
+    shapes = {k: tuple(v.shape) for k, v in model.state_dict().items()}
+    return shapes, count_parameters(model)
+
+
+def check_weights_header(path: Path, cfg: ModelConfig) -> int:
+    """Compare `path`'s safetensors header with the shapes `cfg` needs, before any tensor
+    is allocated; refuse a model beyond MAX_PARAMETERS. Returns the parameter count."""
+    expected, n_params = meta_shapes(cfg)
+    if n_params > MAX_PARAMETERS:
+        raise CheckpointError(f"{path}: model_config describes {n_params:,} parameters, "
+                              f"beyond the limit of {MAX_PARAMETERS:,}")
+    found = safetensors_header(path)
+    missing = sorted(set(expected) - set(found))
+    unexpected = sorted(set(found) - set(expected))
+    if missing or unexpected:
+        raise CheckpointError(f"{path}: weights do not match model "
+                              f"{cfg.name!r}: missing {missing[:5]}"
+                              f"{'...' if len(missing) > 5 else ''}, unexpected "
+                              f"{unexpected[:5]}{'...' if len(unexpected) > 5 else ''}")
+    for k, shape in expected.items():
+        dtype, got = found[k]
+        if got != shape:
+            raise CheckpointError(f"{path}: {k} has shape {got}, the config needs {shape}")
+        if dtype not in ("F32", "F64", "F16", "BF16"):
+            raise CheckpointError(f"{path}: {k} is {dtype}, not floating point")
+    return n_params
+
+
+def check_version_dir(path: Path, strict_files: bool = False
+                      ) -> tuple[dict[str, Any], CheckpointConfig, dict[str, Any], str]:
+    """Every check of a version folder that needs neither its tensors nor a model in
+    memory; returns (config.json, its CheckpointConfig, the card, the weights' sha256).
+
+    In this order, each before anything larger is read or built: the folder's files
+    (`strict_files`: only VERSION_FILES, as the model repository requires), the config's
+    values and ranges, the card, the weights' shapes from the safetensors header against
+    a meta-device model and the parameter limit, the weights' digest against the card."""
     path = Path(path)
     if not path.is_dir():
         raise CheckpointError(f"{path}: not a directory")
-    pickles = sorted(p.name for p in path.iterdir() if p.suffix.lower() in PICKLE_SUFFIXES)
-    if pickles:
-        raise CheckpointError(f"{path}: refusing to load a directory with pickle-format "
-                              f"files {pickles}; weights must be {WEIGHTS} only")
+    check_version_files(path, strict_files)
     for fname in (WEIGHTS, CONFIG):
         if not (path / fname).is_file():
             raise CheckpointError(f"{path}: missing {fname}")
     try:
         raw = json.loads((path / CONFIG).read_text())
         ckpt_cfg = CheckpointConfig.from_json(raw)
-    except json.JSONDecodeError as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise CheckpointError(f"{path / CONFIG}: not valid JSON ({exc})") from exc
     except (ConfigError, UnknownModelError) as exc:
         raise CheckpointError(f"{path / CONFIG}: {exc}") from exc
@@ -309,15 +454,24 @@ def load_model_version(path: Path) -> ModelVersion:
                               "of the weights; `vgiga export` writes it)")
     try:
         card = json.loads((path / CARD_JSON).read_text())
-    except json.JSONDecodeError as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise CheckpointError(f"{path / CARD_JSON}: not valid JSON ({exc})") from exc
     if not isinstance(card, dict) or not isinstance(card.get("sha256"), str):
         raise CheckpointError(f"{path / CARD_JSON}: has no sha256 of {WEIGHTS}, so the "
                               "weights cannot be checked")
+    check_weights_header(path / WEIGHTS, ckpt_cfg.model)
     digest = sha256_file(path / WEIGHTS)
     if card["sha256"] != digest:
         raise CheckpointError(f"{path}: sha256 of {WEIGHTS} is {digest} but the model card "
                               f"says {card['sha256']} (file changed or corrupt)")
+    return raw, ckpt_cfg, card, digest
+
+
+def load_model_version(path: Path, strict_files: bool = False) -> ModelVersion:
+    """Load `models/<name>/<version>/`; raises CheckpointError(reason) on any problem.
+    `check_version_dir` runs first; only then are the weights read and the model built."""
+    path = Path(path)
+    raw, ckpt_cfg, card, digest = check_version_dir(path, strict_files)
     try:
         tensors = load_file(str(path / WEIGHTS))
     except (SafetensorError, OSError, ValueError) as exc:
@@ -325,17 +479,9 @@ def load_model_version(path: Path) -> ModelVersion:
                               ) from exc
     model = build_model(ckpt_cfg.model)
     expected = model.state_dict()
-    missing = sorted(set(expected) - set(tensors))
-    unexpected = sorted(set(tensors) - set(expected))
-    if missing or unexpected:
-        raise CheckpointError(f"{path / WEIGHTS}: weights do not match model "
-                              f"{ckpt_cfg.model.name!r}: missing {missing[:5]}"
-                              f"{'...' if len(missing) > 5 else ''}, unexpected "
-                              f"{unexpected[:5]}{'...' if len(unexpected) > 5 else ''}")
-    for k, v in expected.items():
-        if tuple(tensors[k].shape) != tuple(v.shape):
-            raise CheckpointError(f"{path / WEIGHTS}: {k} has shape {tuple(tensors[k].shape)},"
-                                  f" the config needs {tuple(v.shape)}")
+    for k, v in expected.items():  # the header matched these shapes and names
+        if tuple(tensors[k].shape) != tuple(v.shape) or set(tensors) != set(expected):
+            raise CheckpointError(f"{path / WEIGHTS}: changed while it was read")
         if not tensors[k].is_floating_point() or not torch.isfinite(tensors[k]).all():
             raise CheckpointError(f"{path / WEIGHTS}: {k} is not finite floating point")
     model.load_state_dict({k: t.to(torch.float32) for k, t in tensors.items()}, strict=True)

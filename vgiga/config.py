@@ -104,6 +104,64 @@ def json_ready(value: Any) -> Any:
     return value
 
 
+# --- ranges --------------------------------------------------------------------------
+# Every value a checkpoint's config.json may hold, with the closed range it must lie in
+# (docs/model_core.md, "Config ranges"). A model version comes from a shared volume, so
+# these are checked before anything is built from them: a value outside its range would
+# otherwise build a model of any size or run a post-processing loop of any length.
+
+GRID = 40  # voxels per edge of the TSDF grid every model of this family reads
+GRID_EDGE_M = 0.30  # metres per grid edge at the training voxel size (0.0075 m)
+# The tri-plane U-Net halves its 40 x 40 planes (depth - 1) times and must get back to
+# 40 exactly: 40 = 2^3 * 5, so at most 3 halvings.
+MAX_UNET_DEPTH = 4
+
+MODEL_RANGES: dict[str, tuple[float, float]] = {
+    "c_dim": (1, 256),
+    "unet_depth": (1, MAX_UNET_DEPTH),
+    "unet_start_filters": (1, 256),
+    "hidden": (1, 1024),
+    "n_blocks": (1, 16),
+    "latent_dim": (1, 512),
+    "latent_block": (0, 15),  # and < n_blocks
+    "kl_weight": (0.0, 1000.0),
+    "train_samples": (1, 256),
+    "width_weight": (0.0, 1000.0),
+    "occ_weight": (0.0, 1000.0),
+    "prior_quality_samples": (0, 64),
+}
+
+INFERENCE_RANGES: dict[str, tuple[float, float]] = {
+    "tsdf_mask_threshold": (0.0, 1.0),
+    "mask_dilation": (0, GRID),
+    # the smoothing reaches 4 sigma: beyond a quarter of the grid it only flattens
+    "smoothing_sigma": (0.0, GRID / 4),
+    "nms_window": (1, GRID),
+    "border_xy_voxels": (0, GRID // 2),
+    "border_z_voxels": (0, GRID),
+    "width_min_m": (0.0, GRID_EDGE_M),  # and <= width_max_m
+    "width_max_m": (0.0, GRID_EDGE_M),
+    "dedup_angle_deg": (0.0, 180.0),
+    "num_threads": (0, 256),
+    # a calibration keeps the ranking (scale > 0)
+    "quality_logit_scale": (1e-3, 100.0),
+    "quality_logit_bias": (-100.0, 100.0),
+}
+
+
+def check_ranges(obj: Any, ranges: dict[str, tuple[float, float]]) -> None:
+    """Raise ConfigError naming the first field of `obj` outside its range (NaN and
+    infinities are outside every range)."""
+    cls = type(obj).__name__
+    for key, (lo, hi) in ranges.items():
+        value = getattr(obj, key)
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ConfigError(f"{cls}.{key} must be a finite number in [{lo}, {hi}], "
+                              f"got {value}")
+        if not lo <= value <= hi:
+            raise ConfigError(f"{cls}.{key} must be in [{lo}, {hi}], got {value}")
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     """Shapes and loss weights of one registered model (see `vgiga.models`).
@@ -135,19 +193,10 @@ class ModelConfig:
     prior_quality_samples: int = 4
 
     def validate(self) -> None:
-        for key in ("c_dim", "unet_depth", "unet_start_filters", "hidden", "n_blocks",
-                    "latent_dim", "train_samples"):
-            if getattr(self, key) < 1:
-                raise ConfigError(f"ModelConfig.{key} must be >= 1, got {getattr(self, key)}")
+        check_ranges(self, MODEL_RANGES)
         if not 0 <= self.latent_block < self.n_blocks:
             raise ConfigError(f"ModelConfig.latent_block must be in [0, n_blocks - 1 = "
                               f"{self.n_blocks - 1}], got {self.latent_block}")
-        if self.prior_quality_samples < 0:
-            raise ConfigError("ModelConfig.prior_quality_samples must be >= 0, got "
-                              f"{self.prior_quality_samples}")
-        for key in ("kl_weight", "width_weight", "occ_weight"):
-            if getattr(self, key) < 0:
-                raise ConfigError(f"ModelConfig.{key} must be >= 0, got {getattr(self, key)}")
 
 
 @dataclass(frozen=True)
@@ -175,19 +224,10 @@ class InferenceConfig:
     quality_logit_bias: float = 0.0
 
     def validate(self) -> None:
-        if not 0.0 <= self.tsdf_mask_threshold <= 1.0:
-            raise ConfigError("InferenceConfig.tsdf_mask_threshold must be in [0, 1]")
-        if self.mask_dilation < 0 or self.nms_window < 1 or self.smoothing_sigma < 0:
-            raise ConfigError("InferenceConfig: mask_dilation >= 0, nms_window >= 1, "
-                              "smoothing_sigma >= 0")
-        if not 0 <= self.width_min_m <= self.width_max_m:
-            raise ConfigError("InferenceConfig: need 0 <= width_min_m <= width_max_m")
-        if self.dedup_angle_deg < 0:
-            raise ConfigError("InferenceConfig.dedup_angle_deg must be >= 0")
-        if not (math.isfinite(self.quality_logit_scale) and self.quality_logit_scale > 0
-                and math.isfinite(self.quality_logit_bias)):
-            raise ConfigError("InferenceConfig: quality_logit_scale must be finite and > 0 "
-                              "(a calibration keeps the ranking), quality_logit_bias finite")
+        check_ranges(self, INFERENCE_RANGES)
+        if self.width_min_m > self.width_max_m:
+            raise ConfigError(f"InferenceConfig: need width_min_m <= width_max_m, got "
+                              f"{self.width_min_m} > {self.width_max_m}")
 
 
 @dataclass(frozen=True)

@@ -58,7 +58,13 @@ class Service:
     def __init__(self, settings: Settings, repository: ModelRepository | None = None) -> None:
         self.settings = settings
         self.metrics = ServiceMetrics()
-        self.repository = repository or ModelRepository(settings.models, settings.default_model)
+        if repository is None:
+            from vgiga_service.loadguard import LoadLimits
+
+            repository = ModelRepository(settings.models, settings.default_model,
+                                         load_limits=LoadLimits(settings.load_timeout_s,
+                                                                settings.load_memory_mb))
+        self.repository = repository
         self.engine = InferenceEngine(workers=settings.workers, max_batch=settings.max_batch,
                                       batch_delay_ms=settings.batch_delay_ms,
                                       max_queue=settings.max_queue,
@@ -76,14 +82,33 @@ class Service:
 
     def start(self) -> list[Change]:
         """Check the configuration, load every model version, start the workers."""
+        self.prepare()
+        return self.load_models()
+
+    def prepare(self) -> None:
+        """Check the configuration and start the workers; no model is loaded yet (the
+        server opens its ports now, live but not ready, and loads in the background)."""
         if self.settings.torch_threads > 0:
             import torch
 
             torch.set_num_threads(self.settings.torch_threads)
         self.repository.check_default()
-        changes = self.repository.load_all()
-        self._record_changes(changes)
         self.engine.start()
+
+    def load_models(self, after_each: Callable[[], None] | None = None) -> list[Change]:
+        """Load every model, the default first (readiness waits only for it);
+        `after_each()` runs after each model (the server re-evaluates readiness)."""
+        default = self.repository.default_model
+        names = self.repository.model_names()
+        changes: list[Change] = []
+        for name in sorted(names, key=lambda n: n != default):
+            try:
+                changes += self.repository.reload(name)
+            except ServiceError as exc:  # the folder went away meanwhile
+                log.warning("model %s: %s", name, exc.message)
+            self._record_changes(changes)
+            if after_each is not None:
+                after_each()
         return changes
 
     @property
@@ -91,14 +116,16 @@ class Service:
         return not self.draining and self.repository.ready
 
     async def detect(self, req: DetectRequest, request_id: str, *, deadline: float | None,
-                     parse_ms: float, t_start: float) -> DetectOutcome:
-        """Run one validated request on the version it names (or the default, latest)."""
+                     parse_ms: float, t_start: float,
+                     gone: Callable[[], Awaitable[Any]] | None = None) -> DetectOutcome:
+        """Run one validated request on the version it names (or the default, latest).
+        `gone()`: returns when the caller has gone away (its queued work is dropped)."""
         if self.draining:
             raise ServiceError(ErrorKind.UNAVAILABLE, "the server is shutting down; retry on "
                                "another replica", retry_after=1.0)
         entry = self.repository.resolve(req.model, req.version)
         self.metrics.queue_depth.set(self.engine.pending)
-        res = await self.engine.run(entry, req.volume, req.params, deadline, request_id)
+        res = await self.engine.run(entry, req.volume, req.params, deadline, request_id, gone)
         timing = {"parse": parse_ms, "queue": res.queue_ms, "inference": res.inference_ms}
         for stage, ms in res.result.timing_ms.items():
             timing[f"model.{stage.removesuffix('_ms')}"] = ms
@@ -117,8 +144,10 @@ class Service:
         if not token:
             raise ServiceError(ErrorKind.PERMISSION_DENIED, "control endpoints are disabled; "
                                "start the server with --control-token / VGIGA_CONTROL_TOKEN")
-        given = (authorization or "").removeprefix("Bearer ").strip()
-        if not given or not hmac.compare_digest(given.encode(), token.encode()):
+        scheme, _, given = (authorization or "").strip().partition(" ")
+        given = given.strip()
+        if (scheme.lower() != "bearer" or not given
+                or not hmac.compare_digest(given.encode(), token.encode())):
             raise ServiceError(ErrorKind.UNAUTHENTICATED, "a valid 'Authorization: Bearer "
                                "<control token>' is required")
 
@@ -145,6 +174,9 @@ class Service:
         for name, versions in self.repository.loaded().items():
             for v, entry in versions.items():
                 self.metrics.model_loaded.labels(name, str(v), entry.digest).set(1)
+        self.metrics.model_rejected.clear()
+        for c in self.repository.rejected():
+            self.metrics.model_rejected.labels(c.name, str(c.version)).set(1)
 
 
 def rejected_error(name: str, changes: list[Change]) -> ServiceError | None:

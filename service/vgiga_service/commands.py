@@ -43,5 +43,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="SIGTERM waits this long for requests in flight (VGIGA_DRAIN_TIMEOUT_S)")
     p.add_argument("--torch-threads", type=int, default=None,
                    help="torch intra-op threads, 0 = torch's default (VGIGA_TORCH_THREADS)")
+    p.add_argument("--load-timeout-s", type=float, default=None,
+                   help="deadline for loading and verifying one model version in its check "
+                   "process (VGIGA_LOAD_TIMEOUT_S; default 60)")
+    p.add_argument("--load-memory-mb", type=int, default=None,
+                   help="address-space bound of that process, MiB (VGIGA_LOAD_MEMORY_MB; "
+                   "default 4096)")
+    p.add_argument("--tls-cert", default=None, help="PEM certificate chain: with --tls-key, "
+                   "REST and gRPC serve TLS only (VGIGA_TLS_CERT)")
+    p.add_argument("--tls-key", default=None, help="PEM private key (VGIGA_TLS_KEY)")
     p.add_argument("--log-level", default=None, choices=["debug", "info", "warning", "error"],
                    help="VGIGA_LOG_LEVEL")

@@ -7,7 +7,9 @@ encoder in one `detect_batch` call. A lone request therefore never waits for com
 optional `batch_delay_ms` lets a worker wait a little for a fuller batch where the
 model gains from it. A full queue answers 503 / UNAVAILABLE at once (with Retry-After)
 instead of letting latency grow without bound; a request whose deadline passes while
-queued is dropped before it costs any compute. A request that would decode more grasp
+queued is dropped before it costs any compute, and so is one whose caller went away (an
+HTTP client that closed its connection, a gRPC call cancelled or past its deadline): each
+such drop counts in `vgiga_dropped_requests`. A request that would decode more grasp
 samples than `max_samples` (band centres x num_samples) is refused with 422 before any
 network runs, so one request cannot hold the worker for seconds or take the pod's memory.
 """
@@ -21,7 +23,9 @@ import logging
 import threading
 import time
 from collections import deque
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import torch
 
@@ -147,23 +151,45 @@ class InferenceEngine:
     def _purge(self) -> None:
         """Drop queued jobs whose callers gave up, so they hold no queue slot (lock held)."""
         live = [j for j in self._queue if not j.future.cancelled()]
+        self._dropped("cancelled", len(self._queue) - len(live))
         self._queue.clear()
         self._queue.extend(live)
 
+    def _dropped(self, reason: str, n: int = 1) -> None:
+        if self.metrics is not None and n:
+            self.metrics.dropped.labels(reason).inc(n)
+
     async def run(self, entry: LoadedVersion, volume: TsdfVolume, params: DetectParams,
-                  deadline: float | None, request_id: str = "-") -> EngineResult:
-        """Queue a request and await its result without blocking the event loop."""
+                  deadline: float | None, request_id: str = "-",
+                  gone: Callable[[], Awaitable[Any]] | None = None) -> EngineResult:
+        """Queue a request and await its result without blocking the event loop.
+
+        The job is cancelled (dropped unseen if still queued; a job already running
+        finishes unseen) when the deadline passes, when the awaiting task is cancelled
+        (a gRPC cancel), or when `gone()` returns (an HTTP client that disconnected)."""
         fut = self.submit(entry, volume, params, deadline, request_id)
         wrapped = asyncio.wrap_future(fut)
-        if deadline is None:
-            return await wrapped
+        watcher = asyncio.ensure_future(gone()) if gone is not None else None
+        timeout = None if deadline is None else max(0.0, deadline - time.monotonic())
         try:
-            return await asyncio.wait_for(wrapped, max(0.0, deadline - time.monotonic()))
-        except TimeoutError:
-            # Cancelling drops a queued job; a job already running finishes unseen.
+            done, _ = await asyncio.wait({wrapped} | ({watcher} if watcher else set()),
+                                         timeout=timeout,
+                                         return_when=asyncio.FIRST_COMPLETED)
+        except asyncio.CancelledError:
             fut.cancel()
-            raise ServiceError(ErrorKind.DEADLINE_EXCEEDED, "the request's deadline passed "
-                               "before its grasps were ready") from None
+            raise
+        finally:
+            if watcher is not None:
+                watcher.cancel()
+        if wrapped in done:
+            return wrapped.result()
+        fut.cancel()
+        wrapped.cancel()
+        if watcher is not None and watcher in done:
+            raise ServiceError(ErrorKind.DEADLINE_EXCEEDED, "the client closed the "
+                               "connection before its grasps were ready; its work was dropped")
+        raise ServiceError(ErrorKind.DEADLINE_EXCEEDED, "the request's deadline passed "
+                           "before its grasps were ready")
 
     # --- the workers ------------------------------------------------------------------------
 
@@ -214,8 +240,10 @@ class InferenceEngine:
         live = []
         for job in batch:
             if not job.future.set_running_or_notify_cancel():
-                continue  # the caller gave up (deadline) while it was queued
+                self._dropped("cancelled")  # the caller gave up while it was queued
+                continue
             if job.deadline is not None and now >= job.deadline:
+                self._dropped("deadline")
                 job.future.set_exception(ServiceError(
                     ErrorKind.DEADLINE_EXCEEDED, "the request's deadline passed while it was "
                     "queued"))

@@ -216,12 +216,12 @@ class InferenceServicer(oip_pb2_grpc.GRPCInferenceServiceServicer, _Guarded):
         return oip_pb2.ServerReadyResponse(ready=self.service.ready)
 
     async def ModelReady(self, request: oip_pb2.ModelReadyRequest,  # noqa: N802
-                         context: Any) -> oip_pb2.ModelReadyResponse:
-        try:
+                         context: grpc.aio.ServicerContext) -> oip_pb2.ModelReadyResponse:
+        async def call() -> Any:  # an unknown model or version: NOT_FOUND, as OIP servers
             self.service.repository.resolve(request.name, parse_version(request.version))
-        except ServiceError:
-            return oip_pb2.ModelReadyResponse(ready=False)
-        return oip_pb2.ModelReadyResponse(ready=not self.service.draining)
+            return oip_pb2.ModelReadyResponse(ready=not self.service.draining), None
+
+        return await self.guard("ModelReady", context, call)
 
     async def ServerMetadata(  # noqa: N802
         self, request: Any, context: Any
@@ -310,7 +310,11 @@ async def build_grpc_server(service: Service, host: str, port: int) -> tuple[grp
     reflection.enable_server_reflection(
         (VGIGA_SERVICE, OIP_SERVICE, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name,
          reflection.SERVICE_NAME), server)
-    bound = server.add_insecure_port(f"{host}:{port}")
+    if s.tls_cert is not None and s.tls_key is not None:
+        creds = grpc.ssl_server_credentials([(s.tls_key.read_bytes(), s.tls_cert.read_bytes())])
+        bound = server.add_secure_port(f"{host}:{port}", creds)
+    else:
+        bound = server.add_insecure_port(f"{host}:{port}")
     if bound == 0:
         raise OSError(f"cannot listen for gRPC on {host}:{port}")
     await server.start()

@@ -31,6 +31,12 @@ class ServiceMetrics:
         self.model_loaded = Gauge("vgiga_model_version_loaded",
                                   "1 for each model version that takes traffic",
                                   ["model", "version", "digest"], registry=r)
+        self.model_rejected = Gauge("vgiga_model_version_rejected",
+                                    "1 for each version on disk whose load or verify failed "
+                                    "(GET /models says why)", ["model", "version"], registry=r)
+        self.dropped = Counter("vgiga_dropped_requests", "Queued requests dropped before any "
+                               "compute because their caller gave up (disconnect, cancel, "
+                               "deadline)", ["reason"], registry=r)
         self.reloads = Counter("vgiga_model_reloads", "Version (re)loads by outcome",
                                ["model", "status"], registry=r)
 

@@ -7,11 +7,19 @@ request that resolved its version before a swap keeps its reference and finishes
 ends), and a request that arrives after the swap sees only the new set. A checkpoint
 that fails to load or verify is logged and reported, and whatever served before keeps
 serving.
+
+Every model has its own lock: a reload of one model (which may wait for its load check's
+deadline, `vgiga_service.loadguard`) never holds up another's. Version folders are named
+exactly `[1-9][0-9]*`; any other folder in a model folder is skipped with a warning
+naming it (`05` would otherwise shadow `5`), and a version that was rejected is
+remembered with its reason (on `/models`, in the log and the
+`vgiga_model_version_rejected` metric) until its files change.
 """
 
 from __future__ import annotations
 
 import logging
+import re
 import threading
 import time
 from collections.abc import Callable
@@ -24,6 +32,7 @@ from vgiga_service.errors import ErrorKind, ServiceError
 log = logging.getLogger("vgiga.service.repository")
 
 DEFAULT_FILE = "default"  # models/default: the default model's name, one line
+VERSION_DIR = re.compile(r"[1-9][0-9]*")  # ASCII digits, no leading zero
 
 
 @dataclass(frozen=True)
@@ -74,17 +83,45 @@ def _fingerprint(path: Path) -> tuple:
     return tuple(entries)
 
 
-def _default_loader() -> tuple[Callable[[Path], Any], type[Exception]]:
-    from vgiga.checkpoint import CheckpointError, load_model_version
+def _fingerprint_or_none(path: Path) -> tuple | None:
+    try:
+        return _fingerprint(path)
+    except OSError:
+        return None
 
-    return load_model_version, CheckpointError
+
+def guarded_loader(limits: Any = None) -> Callable[[Path], Any]:
+    """The server's loader: the static checks (files, config ranges, header shapes against
+    a meta-device model, parameter limit, digest) run here; then the version is loaded
+    and verified in a child process under `limits` (a `loadguard.LoadLimits`: deadline
+    and memory bound), and only then loaded here."""
+    from vgiga.checkpoint import check_version_dir, load_model_version
+    from vgiga_service.loadguard import LoadLimits, check_in_child
+
+    limits = limits or LoadLimits()
+
+    def load(path: Path) -> Any:
+        check_version_dir(path, strict_files=True)  # here, cheap: no tensor, no model
+        check_in_child(path, limits)
+        return load_model_version(path, strict_files=True)
+
+    return load
+
+
+def _default_loader(limits: Any = None) -> tuple[Callable[[Path], Any], tuple[type[Exception],
+                                                                             ...]]:
+    from vgiga.checkpoint import CheckpointError
+    from vgiga_service.loadguard import LoadRefusedError
+
+    return guarded_loader(limits), (CheckpointError, LoadRefusedError)
 
 
 class ModelRepository:
     """Loads and serves the versions found under `root`.
 
     `default_model`: the configured default (`VGIGA_DEFAULT_MODEL`), else the name in
-    `root/default`, else the only model in the repository.
+    `root/default`, else the only model in the repository. `load_limits`: the deadline
+    and memory bound of the default loader's check (`loadguard.LoadLimits`).
     """
 
     def __init__(
@@ -92,16 +129,26 @@ class ModelRepository:
         root: Path,
         default_model: str | None = None,
         loader: Callable[[Path], Any] | None = None,
-        checkpoint_error: type[Exception] | None = None,
+        checkpoint_error: type[Exception] | tuple[type[Exception], ...] | None = None,
+        load_limits: Any = None,
     ) -> None:
         self.root = Path(root)
         if loader is None:
-            loader, checkpoint_error = _default_loader()
+            loader, checkpoint_error = _default_loader(load_limits)
         self._loader = loader
         self._checkpoint_error = checkpoint_error or Exception
         self._configured_default = default_model
         self._snapshot: dict[str, dict[int, LoadedVersion]] = {}
-        self._reload_lock = threading.Lock()  # one reload at a time; serving never waits
+        # (name, version) -> (fingerprint of the rejected files, the rejection)
+        self._rejected: dict[tuple[str, int], tuple[tuple | None, Change]] = {}
+        self._skipped: dict[str, list[str]] = {}
+        self._locks: dict[str, threading.Lock] = {}  # one reload per model at a time
+        self._locks_guard = threading.Lock()
+        self._swap_lock = threading.Lock()  # the snapshot's read-modify-write; never slow
+
+    def _lock(self, name: str) -> threading.Lock:
+        with self._locks_guard:
+            return self._locks.setdefault(name, threading.Lock())
 
     # --- scanning -----------------------------------------------------------------------
 
@@ -113,13 +160,36 @@ class ModelRepository:
                       if p.is_dir() and not p.name.startswith(".") and self._version_dirs(p))
 
     @staticmethod
-    def _version_dirs(model_dir: Path) -> dict[int, Path]:
+    def _version_dirs(model_dir: Path, skipped: list[str] | None = None) -> dict[int, Path]:
+        """Version folders `[1-9][0-9]*` of `model_dir`; other non-hidden folders are
+        appended to `skipped`. Hidden folders are versions being written (copy to .tmp,
+        then rename)."""
         out = {}
-        for p in model_dir.iterdir():
-            # Hidden folders are versions being written (copy to .tmp, then rename).
-            if p.is_dir() and not p.name.startswith(".") and p.name.isdigit():
+        try:
+            entries = sorted(model_dir.iterdir(), key=lambda p: p.name)
+        except OSError:
+            return out
+        for p in entries:
+            if p.name.startswith(".") or not p.is_dir():
+                continue
+            if VERSION_DIR.fullmatch(p.name):
                 out[int(p.name)] = p
+            elif skipped is not None:
+                skipped.append(p.name)
         return out
+
+    def _scan(self, name: str) -> dict[int, Path]:
+        """The version folders of model `name`, warning once about each folder skipped."""
+        skipped: list[str] = []
+        model_dir = self.root / name
+        found = self._version_dirs(model_dir, skipped) if model_dir.is_dir() else {}
+        for folder in skipped:
+            if folder not in self._skipped.get(name, []):
+                log.warning("model %s: skipping the folder %r in %s: version folders are "
+                            "named 1, 2, 3, ... (digits 0-9, no leading zero)", name, folder,
+                            model_dir)
+        self._skipped[name] = skipped
+        return found
 
     @property
     def default_model(self) -> str | None:
@@ -172,7 +242,8 @@ class ModelRepository:
     def reload(self, name: str) -> list[Change]:
         """Rescan `root/name/`: load and verify new or changed versions, drop vanished ones.
 
-        A version that fails keeps its previous copy serving (if it had one).
+        A version that fails keeps its previous copy serving (if it had one). A version
+        rejected before whose files did not change is not checked again.
         """
         model_dir = self.root / name
         on_disk_now = model_dir.is_dir() and self._version_dirs(model_dir)
@@ -180,42 +251,67 @@ class ModelRepository:
             raise ServiceError(ErrorKind.NOT_FOUND, f"model {name!r} is not in the repository "
                                f"(found: {', '.join(self.model_names()) or 'none'})",
                                field="model")
-        with self._reload_lock:
+        with self._lock(name):
             current = self._snapshot.get(name, {})
-            on_disk = self._version_dirs(model_dir) if model_dir.is_dir() else {}
+            on_disk = self._scan(name)
             new_versions: dict[int, LoadedVersion] = {}
             changes: list[Change] = []
             for version in sorted(on_disk):
-                path = on_disk[version]
-                old = current.get(version)
-                fp = _fingerprint(path)
-                if old is not None and old.fingerprint == fp:
-                    new_versions[version] = old
-                    changes.append(Change(name, version, "unchanged"))
-                    continue
-                try:
-                    loaded = self._load(name, version, path, fp)
-                except Exception as exc:  # any failure must leave serving intact
-                    reason = self._reason(exc)
-                    log.error("model %s version %d at %s rejected: %s", name, version, path, reason)
-                    if old is not None:
-                        new_versions[version] = old
-                    changes.append(Change(name, version, "rejected", reason))
-                    continue
-                new_versions[version] = loaded
-                changes.append(Change(name, version, "reloaded" if old else "loaded"))
-                log.info("model %s version %d loaded from %s (digest %s)", name, version, path,
-                         loaded.digest)
+                change, loaded = self._reload_version(name, version, on_disk[version],
+                                                      current.get(version))
+                changes.append(change)
+                if loaded is not None:
+                    new_versions[version] = loaded
             for version in sorted(set(current) - set(on_disk)):
                 changes.append(Change(name, version, "removed"))
                 log.info("model %s version %d removed (folder gone)", name, version)
-            snapshot = dict(self._snapshot)
-            if new_versions:
-                snapshot[name] = new_versions
-            else:
-                snapshot.pop(name, None)
-            self._snapshot = snapshot  # the atomic swap
+            for key in [k for k in self._rejected if k[0] == name and k[1] not in on_disk]:
+                del self._rejected[key]
+            with self._swap_lock:
+                snapshot = dict(self._snapshot)
+                if new_versions:
+                    snapshot[name] = new_versions
+                else:
+                    snapshot.pop(name, None)
+                self._snapshot = snapshot  # the atomic swap
             return changes
+
+    def _reload_version(self, name: str, version: int, path: Path, old: LoadedVersion | None
+                        ) -> tuple[Change, LoadedVersion | None]:
+        """One version folder: (what happened, the version that serves it now or None)."""
+        fp = _fingerprint_or_none(path)
+        if old is not None and old.fingerprint == fp:
+            return Change(name, version, "unchanged"), old
+        seen = self._rejected.get((name, version))
+        if seen is not None and fp is not None and seen[0] == fp:
+            return seen[1], old  # the same files as when they were refused
+        try:
+            if fp is None:
+                raise self._error(f"{path}: the folder cannot be read")
+            loaded = self._load(name, version, path, fp)
+        except Exception as exc:  # any failure must leave serving intact
+            reason = self._reason(exc)
+            log.error("model %s version %d at %s rejected: %s", name, version, path, reason)
+            change = Change(name, version, "rejected", reason)
+            self._rejected[(name, version)] = (fp, change)
+            return change, old
+        self._rejected.pop((name, version), None)
+        log.info("model %s version %d loaded from %s (digest %s)", name, version, path,
+                 loaded.digest)
+        return Change(name, version, "reloaded" if old else "loaded"), loaded
+
+    def _error(self, message: str) -> Exception:
+        cls = self._checkpoint_error
+        return (cls[0] if isinstance(cls, tuple) else cls)(message)
+
+    def rejected(self) -> list[Change]:
+        """The versions on disk whose last check refused them (with the reason)."""
+        return [c for _, c in sorted(self._rejected.values(),
+                                     key=lambda e: (e[1].name, e[1].version))]
+
+    def skipped(self) -> dict[str, list[str]]:
+        """Per model, the folders that are not version folders (by name)."""
+        return {k: list(v) for k, v in self._skipped.items() if v}
 
     def _load(self, name: str, version: int, path: Path, fp: tuple) -> LoadedVersion:
         model = self._loader(path)
@@ -223,14 +319,14 @@ class ModelRepository:
         # width field, the grasps) under clients that never asked for another model.
         exported_as = (getattr(model, "card", None) or {}).get("name", name)
         if exported_as != name:
-            raise self._checkpoint_error(
+            raise self._error(
                 f"its model card says it is a version of model {exported_as!r}, but it lies "
                 f"in {name}/{version}; export it for this model (vgiga export RUN --repo "
                 f"MODELS --name {name} --version {version})")
         model.verify()
         # A file replaced while we were loading would make what we hold differ from disk.
         if _fingerprint(path) != fp:
-            raise self._checkpoint_error("files changed while loading; write versions to a "
+            raise self._error("files changed while loading; write versions to a "
                                          "hidden folder and rename it into place")
         return LoadedVersion(name, version, model, path, fp, time.time())
 
@@ -291,4 +387,8 @@ class ModelRepository:
 
     def describe(self) -> dict:
         return {"default_model": self.default_model,
-                "models": [self.describe_model(n) for n in sorted(self._snapshot)]}
+                "models": [self.describe_model(n) for n in sorted(self._snapshot)],
+                "rejected": [{"name": c.name, "version": c.version, "reason": c.reason}
+                             for c in self.rejected()],
+                "skipped_folders": [{"name": n, "folder": f}
+                                    for n, fs in sorted(self.skipped().items()) for f in fs]}

@@ -108,6 +108,13 @@ async def read_body(request: Request, limit: int) -> bytes:
     return body
 
 
+async def client_gone(request: Request) -> None:
+    """Returns once the HTTP client has disconnected (the body has been read already, so
+    the server's next ASGI message is the disconnect)."""
+    while (await request.receive())["type"] != "http.disconnect":
+        pass
+
+
 def parse_timeout(value: str | None) -> float | None:
     """X-Timeout-Ms (the client's deadline, relative, ms) to a time.monotonic() deadline."""
     if value is None:
@@ -229,7 +236,8 @@ def create_app(service: Service) -> FastAPI:
                                "not supported; use application/json, application/octet-stream "
                                "or application/x-npy", field="Content-Type")
         out = await service.detect(req, rid, deadline=deadline,
-                                   parse_ms=(time.perf_counter() - t0) * 1000.0, t_start=t0)
+                                   parse_ms=(time.perf_counter() - t0) * 1000.0, t_start=t0,
+                                   gone=lambda: client_gone(request))
         request.state.model = out.model
         return _json_response(outcome_to_json(out), headers={"X-Request-Id": rid})
 
@@ -309,11 +317,10 @@ def _add_oip_routes(app: FastAPI, service: Service, limit: int) -> None:
         return _json_response(metadata(name, version))
 
     def model_ready(name: str, version: str | None) -> Response:
-        try:
-            service.repository.resolve(name, parse_version(version))
-        except ServiceError:
-            return _json_response({"name": name, "ready": False}, 503)
-        return _json_response({"name": name, "ready": not service.draining})
+        # an unknown model or version is 404 (ServiceError NOT_FOUND), as OIP servers answer
+        service.repository.resolve(name, parse_version(version))
+        ready = not service.draining
+        return _json_response({"name": name, "ready": ready}, 200 if ready else 503)
 
     @app.get("/v2/models/{name}/ready", tags=["OIP v2"])
     async def ready_latest(name: str) -> Response:
@@ -338,7 +345,8 @@ def _add_oip_routes(app: FastAPI, service: Service, limit: int) -> None:
         params = oip.params_from_json(doc.get("parameters"))
         req = oip.request_from_tensors(tensors, params, name, version)
         out = await service.detect(req, rid, deadline=deadline,
-                                   parse_ms=(time.perf_counter() - t0) * 1000.0, t_start=t0)
+                                   parse_ms=(time.perf_counter() - t0) * 1000.0, t_start=t0,
+                                   gone=lambda: client_gone(request))
         request.state.model = out.model
         content, head_len = oip.rest_response(out, doc, params)
         if head_len is None:

@@ -6,6 +6,13 @@ listeners close so new connections are refused, requests in flight finish, then 
 process exits);
 SIGHUP rescans the whole model repository (like POST /models/{name}/reload for every
 model).
+
+Start-up: the configuration and the repository are checked, both ports are bound (a
+port in use ends the process at once, naming it), and only then are the models loaded,
+in the background, the default model first: /healthz answers at once (live), /readyz
+turns ready when the default model's version is verified. Two JSON lines on stdout tell
+scripts the ports ({"event": "listening", ...}) and when the server is ready
+({"event": "ready"}).
 """
 
 from __future__ import annotations
@@ -14,6 +21,7 @@ import asyncio
 import contextlib
 import json
 import logging
+import os
 import signal
 import socket
 import sys
@@ -61,39 +69,58 @@ def bind_http(host: str, port: int) -> socket.socket:
     return sock
 
 
+def check_repository(settings: Settings) -> str | None:
+    """Why the model repository cannot be served, in words; None when it can."""
+    root = settings.models
+    if not root.is_dir():
+        return (f"--models / VGIGA_MODELS: {root} is not a directory (the model repository: "
+                "<dir>/<model-name>/<version>/, docs/api.md)")
+    if not os.access(root, os.R_OK | os.X_OK):
+        return (f"--models / VGIGA_MODELS: {root} cannot be read by this process (user id "
+                f"{os.getuid()}); give it read and search permission")
+    try:
+        next(iter(root.iterdir()), None)
+    except OSError as exc:
+        return f"--models / VGIGA_MODELS: {root} cannot be listed ({exc.strerror})"
+    return None
+
+
+def _print_event(event: str, **fields: object) -> None:
+    print(json.dumps({"event": event, **fields}), flush=True)
+
+
 async def serve(settings: Settings) -> int:
     """Run until SIGTERM / SIGINT; returns the exit status."""
-    if not settings.models.is_dir():
-        log.error("--models / VGIGA_MODELS: %s is not a directory (the model repository: "
-                  "<dir>/<model-name>/<version>/, docs/api.md)", settings.models)
+    problem = check_repository(settings)
+    if problem:
+        log.error("%s", problem)
         return 2
     try:
         http_sock = bind_http(settings.host, settings.http_port)
     except OSError as exc:
-        log.error("the HTTP server cannot listen on %s:%d: %s", settings.host,
-                  settings.http_port, exc)
+        log.error("the HTTP server cannot listen on %s:%d (--http-port / VGIGA_HTTP_PORT): "
+                  "%s", settings.host, settings.http_port, exc)
         return 1
     try:
         service = Service(settings)
-        changes = await in_fresh_thread(service.start)
+        await in_fresh_thread(service.prepare)
     except ValueError as exc:
         http_sock.close()
         log.error("%s", exc)
         return 2
-    for c in changes:
-        log.info("model %s version %d: %s %s", c.name, c.version, c.status, c.reason)
-    if not service.ready:
-        log.warning("not ready: %s; /readyz answers 503 until a reload or SIGHUP loads it",
-                    service.repository.not_ready_reason())
 
+    tls = {}
+    if settings.tls_cert is not None:
+        tls = {"ssl_certfile": str(settings.tls_cert), "ssl_keyfile": str(settings.tls_key)}
     http = _HttpServer(uvicorn.Config(
         create_app(service), host=settings.host, port=settings.http_port,
         log_level=settings.log_level, access_log=False, lifespan="off",
-        timeout_graceful_shutdown=int(max(1, settings.drain_timeout_s))))
+        timeout_graceful_shutdown=int(max(1, settings.drain_timeout_s)), **tls))
     http_task = asyncio.create_task(http.serve(sockets=[http_sock]))
     while not http.started:
         if http_task.done():
-            await http_task
+            with contextlib.suppress(BaseException):
+                await http_task
             log.error("the HTTP server did not start on %s:%d", settings.host,
                       settings.http_port)
             return 1
@@ -105,14 +132,24 @@ async def serve(settings: Settings) -> int:
             grpc_server, grpc_port, health = await build_grpc_server(service, settings.host,
                                                                      settings.grpc_port)
         except (OSError, RuntimeError) as exc:
-            log.error("the gRPC server did not start on %s:%d: %s", settings.host,
-                      settings.grpc_port, exc)
+            log.error("the gRPC server cannot listen on %s:%d (--grpc-port / "
+                      "VGIGA_GRPC_PORT): %s", settings.host, settings.grpc_port, exc)
             http.should_exit = True
             await http_task
             return 1
         service.on_readiness.append(lambda ready: set_health(health, ready))
-        await service.readiness_changed()
 
+    announced = asyncio.Event()
+
+    async def announce(ready: bool) -> None:
+        if ready and not announced.is_set():
+            announced.set()
+            log.info("ready: the default model %s is verified",
+                     service.repository.default_model)
+            _print_event("ready")
+
+    service.on_readiness.append(announce)
+    await service.readiness_changed()
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
 
@@ -127,8 +164,28 @@ async def serve(settings: Settings) -> int:
     loop.add_signal_handler(signal.SIGINT, stop.set)
     loop.add_signal_handler(signal.SIGHUP, lambda: loop.create_task(reload_all()))
     # One machine-readable line, so scripts and tests that asked for port 0 learn the ports.
-    print(json.dumps({"event": "listening", "http_port": _bound_port(http),
-                      "grpc_port": grpc_port, "ready": service.ready}), flush=True)
+    _print_event("listening", http_port=_bound_port(http), grpc_port=grpc_port,
+                 ready=service.ready, tls=bool(tls))
+
+    def each_model_loaded() -> None:
+        asyncio.run_coroutine_threadsafe(service.readiness_changed(), loop)
+
+    async def load_in_background() -> None:
+        try:
+            changes = await in_fresh_thread(service.load_models, each_model_loaded)
+        except Exception:  # the server stays up (live, not ready) and says why
+            log.exception("loading the model repository %s failed", settings.models)
+            changes = []
+        for c in changes:
+            log.info("model %s version %d: %s %s", c.name, c.version, c.status, c.reason)
+        await service.readiness_changed()
+        if not service.ready:
+            log.warning("not ready: %s; /readyz answers 503 until a reload or SIGHUP loads "
+                        "it", service.repository.not_ready_reason())
+        _print_event("loaded", ready=service.ready,
+                     rejected=[[c.name, c.version] for c in service.repository.rejected()])
+
+    loading = loop.create_task(load_in_background())
 
     await stop.wait()
     log.info("draining: finishing requests in flight (at most %.0f s)", settings.drain_timeout_s)
@@ -142,6 +199,7 @@ async def serve(settings: Settings) -> int:
         await asyncio.gather(http_task, grpc_server.stop(grace=settings.drain_timeout_s))
     else:
         await http_task
+    loading.cancel()  # a load in progress is abandoned (its check process has a deadline)
     await asyncio.to_thread(service.engine.stop, max(1.0, end - time.monotonic()))
     log.info("stopped")
     return 0

@@ -38,12 +38,22 @@ class Settings:
     grpc_max_connection_age_s: float = 300.0  # VGIGA_GRPC_MAX_CONNECTION_AGE_S
     torch_threads: int = 0  # VGIGA_TORCH_THREADS: 0 = torch's default
     log_level: str = "info"  # VGIGA_LOG_LEVEL
+    # VGIGA_LOAD_TIMEOUT_S / VGIGA_LOAD_MEMORY_MB: the deadline and the address-space
+    # bound of the child process that loads and verifies each model version before the
+    # server loads it (vgiga_service.loadguard; a shipped version needs ~5 s, ~1.3 GiB)
+    load_timeout_s: float = 60.0
+    load_memory_mb: int = 4096
+    # VGIGA_TLS_CERT / VGIGA_TLS_KEY: PEM certificate chain and private key; both given,
+    # REST and gRPC serve TLS only (docs/deployment.md, "TLS and the control API")
+    tls_cert: Path | None = None
+    tls_key: Path | None = None
 
     def __post_init__(self) -> None:
         """Refuse values the server cannot run with, naming the flag and the variable."""
         at_least = {"workers": 1, "max_batch": 1, "max_queue": 0, "batch_delay_ms": 0,
                     "max_body_bytes": 1, "max_samples": 0, "drain_timeout_s": 0,
-                    "grpc_max_connection_age_s": 0, "torch_threads": 0}
+                    "grpc_max_connection_age_s": 0, "torch_threads": 0,
+                    "load_timeout_s": 0.1, "load_memory_mb": 256}
         for name, low, high in (("http_port", 0, 65535), ("grpc_port", -1, 65535)):
             if not low <= getattr(self, name) <= high:
                 raise ValueError(f"--{name.replace('_', '-')} / VGIGA_{name.upper()} must be "
@@ -53,6 +63,15 @@ class Settings:
                 flag = "" if name in ENV_ONLY else f"--{name.replace('_', '-')} / "
                 raise ValueError(f"{flag}VGIGA_{name.upper()} must be >= {low}, got "
                                  f"{getattr(self, name)}")
+
+        if (self.tls_cert is None) != (self.tls_key is None):
+            raise ValueError("--tls-cert / VGIGA_TLS_CERT and --tls-key / VGIGA_TLS_KEY go "
+                             "together: give both, or neither for plaintext")
+        for name in ("tls_cert", "tls_key"):
+            path = getattr(self, name)
+            if path is not None and not Path(path).is_file():
+                raise ValueError(f"--{name.replace('_', '-')} / VGIGA_{name.upper()}: {path} "
+                                 "is not a readable file")
 
     @classmethod
     def from_env(cls, environ: dict[str, str] | None = None, **overrides: object) -> Settings:
@@ -64,8 +83,9 @@ class Settings:
             if raw is not None and raw != "":
                 values[f.name] = _convert(f.name, f.type, raw)
         values.update({k: v for k, v in overrides.items() if v is not None})
-        if "models" in values:
-            values["models"] = Path(values["models"])  # type: ignore[arg-type]
+        for key in ("models", "tls_cert", "tls_key"):
+            if values.get(key) is not None:
+                values[key] = Path(values[key])  # type: ignore[arg-type]
         return cls(**values)  # type: ignore[arg-type]
 
 

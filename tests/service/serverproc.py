@@ -10,7 +10,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -79,7 +78,10 @@ class Server:
 
 
 def start_server(repo: Path, log: Path, *args: str, env: dict | None = None,
-                 cwd: Path | None = None) -> Server:
+                 cwd: Path | None = None, wait_for: str = "loaded") -> Server:
+    """Start `vgiga serve` and wait for its `wait_for` event line on stdout: "listening"
+    (ports open, models still loading), "loaded" (the start-up load finished, ready or
+    not) or "ready" (the default model is verified)."""
     cmd = [sys.executable, "-m", "vgiga.cli", "serve", "--models", str(repo),
            "--host", "127.0.0.1", "--http-port", "0", "--grpc-port", "0",
            "--drain-timeout-s", "10", "--log-level", "warning", *args]
@@ -89,19 +91,22 @@ def start_server(repo: Path, log: Path, *args: str, env: dict | None = None,
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=errf, text=True, env=full_env,
                             cwd=cwd)
     lines: list[str] = []
-    found: dict = {}
+    events: dict[str, dict] = {}
+    seen = threading.Event()
 
     def read() -> None:
         for line in proc.stdout:  # type: ignore[union-attr]
             lines.append(line)
-            if not found and line.startswith("{"):
-                found.update(json.loads(line))
+            if line.startswith("{"):
+                event = json.loads(line)
+                events.setdefault(event.get("event", ""), event)
+                if wait_for in events:
+                    seen.set()
+        seen.set()  # stdout closed: the server exited
 
     threading.Thread(target=read, daemon=True).start()
-    end = time.monotonic() + 90
-    while not found:
-        if proc.poll() is not None or time.monotonic() > end:
-            proc.kill()
-            raise RuntimeError(f"server did not start: {log.read_text()[-3000:]}")
-        time.sleep(0.05)
-    return Server(proc, found["http_port"], found["grpc_port"], log, lines)
+    if not seen.wait(240) or wait_for not in events:
+        proc.kill()
+        raise RuntimeError(f"server did not reach {wait_for!r}: {log.read_text()[-3000:]}")
+    ports = events["listening"]
+    return Server(proc, ports["http_port"], ports["grpc_port"], log, lines)

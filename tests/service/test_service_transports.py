@@ -182,7 +182,9 @@ def test_oip_grpc_matches(server: Server, tsdf: np.ndarray, reference: list[tupl
         assert stub.ServerLive(oip_pb2.ServerLiveRequest()).live
         assert stub.ServerReady(oip_pb2.ServerReadyRequest()).ready
         assert stub.ModelReady(oip_pb2.ModelReadyRequest(name="vgiga", version="1")).ready
-        assert not stub.ModelReady(oip_pb2.ModelReadyRequest(name="nope")).ready
+        with pytest.raises(grpc.RpcError) as e:  # an unknown model: NOT_FOUND, as in OIP
+            stub.ModelReady(oip_pb2.ModelReadyRequest(name="nope"))
+        assert e.value.code() is grpc.StatusCode.NOT_FOUND
         md = stub.ModelMetadata(oip_pb2.ModelMetadataRequest(name="vgiga"))
         assert md.versions == ["1"] and md.inputs[0].name == "tsdf"
         req = oip_pb2.ModelInferRequest(model_name="vgiga", model_version="1")
