@@ -47,11 +47,16 @@ def start_server(models: Path, args: list[str]) -> tuple[subprocess.Popen, dict]
     cmd = [sys.executable, "-m", "vgiga.cli", "serve", "--models", str(models), "--host",
            "127.0.0.1", "--http-port", "0", "--grpc-port", "0", "--log-level", "warning", *args]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
-    line = proc.stdout.readline()  # type: ignore[union-attr]
-    if not line.startswith("{"):
+    ports = None
+    for line in proc.stdout:  # type: ignore[union-attr]
+        event = json.loads(line) if line.startswith("{") else {}
+        ports = ports or (event if event.get("event") == "listening" else None)
+        if event.get("event") in ("ready", "loaded"):  # the models load after the ports open
+            break
+    if ports is None or proc.poll() is not None:
         proc.kill()
         raise RuntimeError(f"server did not start (exit {proc.poll()})")
-    return proc, json.loads(line)
+    return proc, ports
 
 
 def make_client(kind: str, ports: dict) -> Client:

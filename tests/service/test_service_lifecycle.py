@@ -21,8 +21,9 @@ from pathlib import Path
 
 import grpc
 import httpx
+import numpy as np
 import pytest
-from serverproc import FAST, Server, start_server, write_version
+from serverproc import FAST, Server, demo_grid, start_server, write_version
 from test_service_repository import hostile_copy
 
 from vgiga_client import Client
@@ -177,6 +178,71 @@ def test_a_hostile_version_is_refused_in_seconds_while_another_model_reloads(
     assert [v["version"] for v in c.get("/models/giga").json()["versions"]] == [1, 2]
     assert (peak[0] - before) / 1024 < 300, (before, peak[0])
     assert c.get("/readyz").status_code == 200
+
+
+# --- callers that go away -------------------------------------------------------------
+
+
+def _metric(text: str, name: str) -> float:
+    """One series' value in Prometheus text (`name` with its labels as exposed), else 0."""
+    for line in text.splitlines():
+        if line.split(" ")[0] == name:
+            return float(line.rsplit(" ", 1)[1])
+    return 0.0
+
+
+def test_requests_whose_callers_went_away_are_dropped_unseen(bad_server: Server) -> None:
+    """While the worker is busy with a long detect, three requests queue behind it: an HTTP
+    client that closes its connection, a gRPC call cancelled, a gRPC call whose deadline
+    passes. None is computed: the dropped-work counter rises by three and the encoder
+    runs one batch (the busy request) in all that time."""
+    from vgiga_proto import vgiga_pb2, vgiga_pb2_grpc
+
+    c = httpx.Client(base_url=bad_server.url, timeout=120)
+    dropped = 'vgiga_dropped_requests_total{reason="cancelled"}'
+    before = c.get("/metrics").text
+    grid = np.ones((40, 40, 40), np.float32)  # every voxel a grasp centre: a long detect
+    busy_done = threading.Event()
+
+    def busy() -> None:
+        with Client(bad_server.url, timeout=300) as sdk:
+            sdk.detect(grid, num_samples=24, max_grasps=1, min_quality=0.0, seed=1)
+        busy_done.set()
+
+    worker = threading.Thread(target=busy)
+    worker.start()
+
+    def queued() -> float:
+        return _metric(c.get("/metrics").text, "vgiga_queued_requests")
+
+    while queued() < 1:  # the busy request has reached the engine
+        assert not busy_done.wait(0.02)
+    small = demo_grid()
+    body = small.tobytes()
+    sock = socket.create_connection(("127.0.0.1", bad_server.http_port))
+    sock.sendall(b"POST /detect?num_samples=1&seed=2 HTTP/1.1\r\nHost: x\r\n"
+                 b"Content-Type: application/octet-stream\r\n"
+                 + f"Content-Length: {len(body)}\r\n\r\n".encode() + body)
+    ch = grpc.insecure_channel(f"127.0.0.1:{bad_server.grpc_port}")
+    stub = vgiga_pb2_grpc.GraspDetectionStub(ch)
+    req = vgiga_pb2.DetectRequest(tsdf=vgiga_pb2.Tsdf(shape=[40, 40, 40], dtype="float32",
+                                                      data=body), num_samples=1, seed=3)
+    cancelled = stub.Detect.future(req, timeout=300)
+    expiring = stub.Detect.future(req, timeout=0.5)
+    while queued() < 4:
+        assert not busy_done.wait(0.02), "the busy request ended before the others queued"
+    sock.close()
+    cancelled.cancel()
+    with pytest.raises(grpc.RpcError) as e:
+        expiring.result()
+    assert e.value.code() is grpc.StatusCode.DEADLINE_EXCEEDED
+    assert not busy_done.is_set(), "the busy request ended before the deadline passed"
+    worker.join(300)
+    ch.close()
+    after = c.get("/metrics").text
+    assert _metric(after, dropped) - _metric(before, dropped) == 3
+    batches = "vgiga_batch_size_count"
+    assert _metric(after, batches) - _metric(before, batches) == 1
 
 
 # --- TLS --------------------------------------------------------------------------------
