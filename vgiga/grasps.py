@@ -8,45 +8,45 @@ No torch here, so the service's contract layer can import it cheaply.
 
 from __future__ import annotations
 
-import re
+import functools
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from vgiga_proto import grid
+from vgiga_proto.request import FIELDS, MODEL_NAME, FieldSpec, check_in_core, check_values
 
-# A model's name, as requests give it and as the model repository's folders are named:
-# 1-64 letters, digits, '.', '_' or '-', starting with a letter or digit (the
-# repository's scan skips dot folders). The service's contract and `vgiga export` share it.
-MODEL_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+__all__ = ["MODEL_NAME", "DetectParams", "DetectResult", "Grasp", "Mesh", "TsdfVolume"]
+
+
+def _default(name: str) -> Any:
+    return FIELDS[name].default
 
 
 @dataclass(frozen=True)
 class DetectParams:
-    """What a detect request may tune. Defaults are the service's defaults."""
+    """What a detect request may tune: the request fields of target "params" in
+    `vgiga_proto.request.FIELDS`, whose defaults these are (the service's defaults)."""
 
-    num_samples: int = 10  # latent samples per grasp centre (deterministic models use 1)
-    max_grasps: int = 32  # at most this many grasps returned, best first
-    min_quality: float = 0.5  # grasps below this predicted quality are dropped
-    temperature: float = 1.0  # scales the latent noise eps: 0 = the mean grasp only
-    seed: int = 0  # same seed + same input + same model version = same answer
-    include_mesh: bool = False  # marching cubes on the occupancy head
+    num_samples: int = _default("num_samples")  # latent samples per grasp centre
+    max_grasps: int = _default("max_grasps")  # at most this many grasps returned, best first
+    min_quality: float = _default("min_quality")  # grasps below this quality are dropped
+    temperature: float = _default("temperature")  # scales the latent noise: 0 = mean grasp
+    seed: int = _default("seed")  # same seed + same input + same model version = same answer
+    include_mesh: bool = _default("include_mesh")  # marching cubes on the occupancy head
 
     def __post_init__(self) -> None:
-        """In-process callers get the checks the service's contract makes (its ranges
-        are narrower: num_samples <= 64, max_grasps <= 1024, temperature <= 5)."""
-        for name in ("num_samples", "max_grasps", "seed"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | np.integer):
-                raise ValueError(f"DetectParams.{name} must be an integer, got {v!r}")
-        for name, lo in (("num_samples", 1), ("max_grasps", 1), ("seed", 0)):
-            if getattr(self, name) < lo:
-                raise ValueError(f"DetectParams.{name} must be >= {lo}, got {getattr(self, name)}")
-        if not 0.0 <= float(self.min_quality) <= 1.0:
-            raise ValueError(f"DetectParams.min_quality must be in [0, 1], got {self.min_quality}")
-        if not (np.isfinite(self.temperature) and self.temperature >= 0):
-            raise ValueError(f"DetectParams.temperature must be >= 0 and finite, got "
-                             f"{self.temperature}")
+        """In-process callers get the contract's checks of each value's meaning (the
+        service's limits on one request are narrower: num_samples <= 64, max_grasps <=
+        1024, temperature <= 5)."""
+        for spec in _PARAM_SPECS:
+            problem = check_in_core(spec, getattr(self, spec.name))
+            if problem is not None:
+                raise ValueError(f"DetectParams.{spec.name} {problem}")
+
+
+_PARAM_SPECS: tuple[FieldSpec, ...] = tuple(s for s in FIELDS.values() if s.target == "params")
 
 
 @dataclass(frozen=True)
@@ -54,8 +54,8 @@ class TsdfVolume:
     """A TSDF grid in the wire encoding (see `vgiga_proto.grid`)."""
 
     values: np.ndarray  # (40, 40, 40) float32, [i, j, k] = [x, y, z]
-    origin: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m, corner of voxel (0, 0, 0)
-    voxel_size: float = grid.VOXEL_SIZE  # m
+    origin: tuple[float, float, float] = _default("origin")  # m, corner of voxel (0, 0, 0)
+    voxel_size: float = _default("voxel_size")  # m
 
     def __post_init__(self) -> None:
         """The checks of the service's contract, for in-process callers: the grid's shape,
@@ -66,13 +66,7 @@ class TsdfVolume:
             raise ValueError(f"TsdfVolume.values must be a real array of shape "
                              f"{grid.SHAPE}, got "
                              f"{getattr(v, 'shape', type(v).__name__)} {getattr(v, 'dtype', '')}")
-        lo, hi = float(v.min()), float(v.max())
-        if not (np.isfinite(lo) and np.isfinite(hi)):
-            raise ValueError("TsdfVolume.values has NaN or infinite values; the wire encoding "
-                             "is finite, in [0, 1]")
-        if lo < 0.0 or hi > 1.0:
-            raise ValueError(f"TsdfVolume.values must lie in [0, 1] (the wire encoding "
-                             f"(t + 1) / 2, 0 = unobserved), got min {lo:g}, max {hi:g}")
+        check_values(v, "TsdfVolume.values")
         if len(self.origin) != 3 or not all(np.isfinite(x) for x in self.origin):
             raise ValueError(f"TsdfVolume.origin must be 3 finite numbers, got {self.origin!r}")
         if not (np.isfinite(self.voxel_size) and self.voxel_size > 0):
@@ -95,8 +89,31 @@ class Mesh:
     faces: np.ndarray  # (F, 3) int32
 
 
-@dataclass
+@dataclass(eq=False)
 class DetectResult:
-    grasps: list[Grasp]  # ranked by quality, descending
+    """The ranked grasps of one detect as arrays, one row per grasp, best first; the
+    service encodes them for its transports as they are. `grasps` gives them as `Grasp`
+    objects for in-process callers."""
+
+    positions: np.ndarray  # (N, 3) float64, m, tool centre points in the caller's frame
+    orientations: np.ndarray  # (N, 4) float64, unit quaternions (x, y, z, w)
+    widths: np.ndarray | None  # (N,) float64, m; None for models that do not predict one
+    qualities: np.ndarray  # (N,) float64, predicted success probability in [0, 1]
+    centers: np.ndarray  # (N, 3) int64, voxel index of each grasp's centre
+    samples: np.ndarray  # (N,) int64, the latent sample at that centre
     timing_ms: dict[str, float] = field(default_factory=dict)  # per stage
     mesh: Mesh | None = None
+
+    def __len__(self) -> int:
+        return int(self.qualities.shape[0])
+
+    @functools.cached_property
+    def grasps(self) -> list[Grasp]:
+        """The rows as `Grasp`s, ranked by quality, descending."""
+        return [Grasp(position=(float(p[0]), float(p[1]), float(p[2])),
+                      orientation=(float(o[0]), float(o[1]), float(o[2]), float(o[3])),
+                      width=None if self.widths is None else float(self.widths[i]),
+                      quality=float(self.qualities[i]),
+                      center=(int(c[0]), int(c[1]), int(c[2])), sample=int(self.samples[i]))
+                for i, (p, o, c) in enumerate(zip(self.positions, self.orientations,
+                                                  self.centers, strict=True))]

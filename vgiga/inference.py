@@ -46,7 +46,7 @@ import torch
 from scipy import ndimage
 
 from vgiga.config import InferenceConfig
-from vgiga.grasps import DetectParams, DetectResult, Grasp, Mesh, TsdfVolume
+from vgiga.grasps import DetectParams, DetectResult, Mesh, TsdfVolume
 from vgiga.models import GraspModel
 from vgiga.networks import PLANES, sample_planes
 from vgiga.rotations import symmetric_angle_np
@@ -495,29 +495,26 @@ class Detector:
         rotation = samples.rotation.numpy()
         width = None if samples.width is None else samples.width.numpy()
         ranked = postprocess(index, quality, rotation, width, mask, params, self.cfg)
-        grasps = []
-        origin = np.asarray(vol.origin, np.float64)
-        edge = R * vol.voxel_size
-        for qual, row, s in ranked:
-            pos = grid.voxel_centers(index[row], origin, vol.voxel_size)
-            rot = rotation[row, s].astype(np.float64)
-            rot /= np.linalg.norm(rot)
-            grasps.append(Grasp(
-                position=(float(pos[0]), float(pos[1]), float(pos[2])),
-                orientation=(float(rot[0]), float(rot[1]), float(rot[2]), float(rot[3])),
-                width=None if width is None else float(width[row, s] * edge),
-                quality=min(1.0, max(0.0, qual)),
-                center=(int(index[row, 0]), int(index[row, 1]), int(index[row, 2])),
-                sample=s,
-            ))
+        rows = np.array([r for _, r, _ in ranked], dtype=np.int64)
+        picks = np.array([s for _, _, s in ranked], dtype=np.int64)
+        rot = rotation[rows, picks].astype(np.float64).reshape(-1, 4)
+        rot /= np.linalg.norm(rot, axis=1)[:, None]
+        result = DetectResult(
+            positions=grid.voxel_centers(index[rows], np.asarray(vol.origin, np.float64),
+                                         vol.voxel_size).reshape(-1, 3),
+            orientations=rot,
+            widths=None if width is None else (width[rows, picks] * (R * vol.voxel_size)
+                                               ).astype(np.float64),
+            qualities=np.clip(np.array([q for q, _, _ in ranked], dtype=np.float64), 0.0, 1.0),
+            centers=index[rows].astype(np.int64).reshape(-1, 3), samples=picks,
+            timing_ms=timing)
         timing["postprocess_ms"] = (time.perf_counter() - t) * 1e3
-        mesh = None
         if params.include_mesh:
             t = time.perf_counter()
-            mesh = self.mesh(planes[:, b : b + 1], vol)
+            result.mesh = self.mesh(planes[:, b : b + 1], vol)
             timing["mesh_ms"] = (time.perf_counter() - t) * 1e3
         timing["total_ms"] = sum(timing.values())
-        return DetectResult(grasps=grasps, timing_ms=timing, mesh=mesh)
+        return result
 
     def raw_samples(self, vol: TsdfVolume, params: DetectParams):
         """Every sample at every band centre before post-processing, with the centres'

@@ -14,6 +14,7 @@ import numpy as np
 from vgiga_client.client import Client
 from vgiga_client.errors import VgigaError
 from vgiga_client.types import DetectResponse, ModelList
+from vgiga_proto.request import FIELDS
 
 
 def load_tsdf(path: Path) -> np.ndarray:
@@ -71,12 +72,8 @@ def detect(args: argparse.Namespace) -> int:
         return _fail(exc)
     try:
         with _client(args) as c:
-            resp = c.detect(grid, model=args.model, version=args.version,
-                            num_samples=args.num_samples, max_grasps=args.max_grasps,
-                            min_quality=args.min_quality, temperature=args.temperature,
-                            seed=args.seed, voxel_size=args.voxel_size,
-                            origin=tuple(args.origin) if args.origin else None,
-                            timeout=args.timeout)
+            resp = c.detect(grid, timeout=args.timeout,
+                            **{name: getattr(args, name) for name in FIELDS})
     except (VgigaError, ValueError) as exc:
         return _fail(exc)
     if args.json:

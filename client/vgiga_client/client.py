@@ -9,10 +9,10 @@ library) or gRPC (grpcio).
 
 The TSDF is in the wire encoding of `vgiga_proto.grid` (values (t + 1) / 2 in [0, 1],
 0 = unobserved, [i, j, k] = [x, y, z]). Results and exceptions are the same types for
-both transports. The client checks each field's type (numpy scalars and arrays are
+both transports. The request's fields are those declared in `vgiga_proto.request.FIELDS`
+(docs/api.md); the client checks each field's type there (numpy scalars and arrays are
 taken as their values) and sends the same value on every transport; ranges are checked
-by the server (one source of truth). A bad value raises `InvalidRequest` naming the
-field either way.
+by the server. A bad value raises `InvalidRequest` naming the field either way.
 """
 
 from __future__ import annotations
@@ -44,52 +44,25 @@ from vgiga_client.types import (
     VersionChange,
 )
 from vgiga_proto import oip_pb2, oip_pb2_grpc, vgiga_pb2, vgiga_pb2_grpc
+from vgiga_proto.request import FIELDS, FieldError, plain_value
 
 T = TypeVar("T")
-_DETECT_FIELDS = ("origin", "voxel_size", "model", "version", "num_samples", "max_grasps",
-                  "min_quality", "temperature", "seed", "include_mesh")
-_INT_FIELDS = frozenset({"version", "num_samples", "max_grasps", "seed"})
-_FLOAT_FIELDS = frozenset({"voxel_size", "min_quality", "temperature"})
 INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1  # the wire type of the integer fields (gRPC)
-
-
-def _bad(name: str, what: str, value: Any) -> errors.InvalidRequest:
-    return errors.InvalidRequest(f"{name}: must be {what}, got {value!r}",
-                                 code="invalid_argument", field=name)
 
 
 def _field_value(name: str, value: Any) -> Any:
     """One detect field as the plain Python value of its wire type (the server's words
     for a wrong type)."""
-    if name in _INT_FIELDS:
-        if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
-            raise _bad(name, "an integer", value)
-        value = int(value)
-        if value > INT64_MAX:
-            raise _bad(name, f"<= {INT64_MAX}", value)
-        if value < INT64_MIN:
-            raise _bad(name, f">= {INT64_MIN}", value)
-        return value
-    if name in _FLOAT_FIELDS:
-        if isinstance(value, bool | np.bool_) or not isinstance(value, int | float | np.number):
-            raise _bad(name, "a number", value)
-        return float(value)
-    if name == "include_mesh":
-        if not isinstance(value, bool | np.bool_):
-            raise _bad(name, "true or false", value)
-        return bool(value)
-    if name == "model":
-        if not isinstance(value, str):
-            raise _bad(name, "a model name (a string)", value)
-        return value
-    # origin: 3 numbers, any sequence or array of them
+    spec = FIELDS[name]
     try:
-        arr = np.asarray(value)
-    except (TypeError, ValueError):
-        raise _bad(name, "3 numbers (x, y, z)", value) from None
-    if arr.shape != (3,) or arr.dtype.kind not in "iuf":
-        raise _bad(name, "3 numbers (x, y, z)", value)
-    return tuple(float(c) for c in arr)
+        value = plain_value(spec, value)
+    except FieldError as exc:
+        raise errors.InvalidRequest(str(exc), code="invalid_argument", field=exc.field) from None
+    if spec.kind == "int" and not INT64_MIN <= value <= INT64_MAX:
+        bound = f"<= {INT64_MAX}" if value > INT64_MAX else f">= {INT64_MIN}"
+        raise errors.InvalidRequest(f"{name}: must be {bound}, got {value!r}",
+                                    code="invalid_argument", field=name)
+    return value
 
 
 def _wire_text(value: Any) -> str:
@@ -313,9 +286,9 @@ class _Grpc:
         req = vgiga_pb2.DetectRequest(tsdf=vgiga_pb2.Tsdf(shape=list(grid.shape),
                                                           dtype="float32", data=grid.tobytes()))
         for k, v in fields.items():  # checked by `_field_value`: the wire's types
-            if k == "origin":
+            if FIELDS[k].kind == "vec3":
                 x, y, z = v
-                req.origin.CopyFrom(vgiga_pb2.Vec3(x=x, y=y, z=z))
+                getattr(req, k).CopyFrom(vgiga_pb2.Vec3(x=x, y=y, z=z))
             else:
                 setattr(req, k, v)
         md = [("x-request-id", request_id)] if request_id else None
@@ -403,20 +376,20 @@ class Client:
                 time.sleep(exc.retry_after if exc.retry_after else 0.1 * 2**attempt)
         raise AssertionError("unreachable")
 
-    def detect(self, tsdf: np.ndarray, *, origin: tuple[float, float, float] | None = None,
-               voxel_size: float | None = None, model: str | None = None,
-               version: int | None = None, num_samples: int | None = None,
-               max_grasps: int | None = None, min_quality: float | None = None,
-               temperature: float | None = None, seed: int | None = None,
-               include_mesh: bool | None = None, timeout: float | None = None,
-               request_id: str | None = None) -> DetectResponse:
-        """Ranked grasps for one (40, 40, 40) TSDF grid; None leaves a field at the
-        server's default (docs/api.md)."""
+    def detect(self, tsdf: np.ndarray, *, timeout: float | None = None,
+               request_id: str | None = None, **fields: Any) -> DetectResponse:
+        """Ranked grasps for one (40, 40, 40) TSDF grid.
+
+        `fields`: the request fields of `vgiga_proto.request.FIELDS` (docs/api.md):
+        origin, voxel_size, model, version, num_samples, max_grasps, min_quality,
+        temperature, seed, include_mesh; None or absent leaves a field at the server's
+        default. An unknown name is a TypeError."""
+        unknown = [k for k in fields if k not in FIELDS]
+        if unknown:
+            raise TypeError(f"detect() got an unexpected keyword argument {unknown[0]!r} "
+                            f"(the request fields are {', '.join(FIELDS)})")
         grid = _as_grid(tsdf)
-        given = dict(origin=origin, voxel_size=voxel_size, model=model, version=version,
-                     num_samples=num_samples, max_grasps=max_grasps, min_quality=min_quality,
-                     temperature=temperature, seed=seed, include_mesh=include_mesh)
-        fields = {k: _field_value(k, given[k]) for k in _DETECT_FIELDS if given[k] is not None}
+        fields = {k: _field_value(k, v) for k, v in fields.items() if v is not None}
         if timeout is not None:
             if isinstance(timeout, bool) or not isinstance(timeout, int | float | np.number):
                 raise TypeError(f"timeout must be a number of seconds, got {timeout!r}")

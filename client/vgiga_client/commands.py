@@ -1,4 +1,5 @@
-"""`vgiga detect` and `vgiga models` (base install: argparse only here)."""
+"""`vgiga detect` and `vgiga models` (base install: argparse, and the request fields'
+declaration in `vgiga_proto.request` for the options)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import argparse
 import os
 
 from vgiga.cli import add_command
+from vgiga_proto.request import FIELDS, FieldSpec
 
 
 def _server_args(p: argparse.ArgumentParser) -> None:
@@ -17,6 +19,23 @@ def _server_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timeout", type=float, default=30.0, help="deadline, s")
 
 
+_TYPES = {"int": int, "float": float, "str": str}
+
+
+def _field_arg(p: argparse.ArgumentParser, spec: FieldSpec) -> None:
+    """The option of one request field; unset, it leaves the server's default."""
+    help_text = spec.description.replace("%", "%%")
+    if spec.kind == "bool":
+        p.add_argument(spec.flag, dest=spec.name, action="store_const", const=True,
+                       default=None, help=help_text)
+    elif spec.kind == "vec3":
+        p.add_argument(spec.flag, dest=spec.name, type=float, nargs=3, default=None,
+                       metavar=("X", "Y", "Z"), help=help_text)
+    else:
+        p.add_argument(spec.flag, dest=spec.name, type=_TYPES[spec.kind], default=None,
+                       help=help_text)
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = add_command(sub, "detect", handler="vgiga_client.cli:detect", extra=None,
                     help="ranked grasps for a TSDF file from a running server",
@@ -26,17 +45,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "defaults.")
     p.add_argument("tsdf", help="TSDF.npy or scene .npz")
     _server_args(p)
-    p.add_argument("--model", default=None)
-    p.add_argument("--version", type=int, default=None)
-    p.add_argument("--num-samples", type=int, default=None)
-    p.add_argument("--max-grasps", type=int, default=None)
-    p.add_argument("--min-quality", type=float, default=None)
-    p.add_argument("--temperature", type=float, default=None)
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--origin", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
-                   help="m, corner of voxel (0, 0, 0) in your frame")
-    p.add_argument("--voxel-size", type=float, default=None, help="m")
-
+    for spec in FIELDS.values():  # one option per request field, as declared
+        _field_arg(p, spec)
     p = add_command(sub, "models", handler="vgiga_client.cli:models", extra=None,
                     help="list the models and versions a running server serves")
     _server_args(p)

@@ -1,7 +1,12 @@
 """The service object both transports call: model repository, engine, metrics, control.
 
 REST routes and gRPC servicers only translate between their wire form and the calls
-here, so a request means the same thing on every transport.
+here, so a request means the same thing on every transport. Every detect, whatever
+carried it, takes one path: the transport opens a `Call` (request id, deadline) and
+hands `Service.detect` its decoder; the decoder turns the wire form into one validated
+`DetectRequest`; the service resolves the model version and runs it on the engine; the
+one `DetectOutcome` (the detector's result arrays, who answered, timings) goes back to
+the transport's encoder.
 """
 
 from __future__ import annotations
@@ -14,9 +19,16 @@ import threading
 import time
 import uuid
 from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, field
 from typing import Any
 
-from vgiga_service.contract import DetectOutcome, DetectRequest, ModelRef
+from vgiga_service.contract import (
+    DetectOutcome,
+    DetectRequest,
+    ModelRef,
+    check_request_id,
+    fields_checked,
+)
 from vgiga_service.engine import InferenceEngine
 from vgiga_service.errors import ErrorKind, ServiceError
 from vgiga_service.metrics import ServiceMetrics
@@ -28,6 +40,29 @@ log = logging.getLogger("vgiga.service")
 
 def new_request_id() -> str:
     return uuid.uuid4().hex
+
+
+@dataclass
+class Call:
+    """One detect call as its transport received it: the request id (the caller's, else a
+    new one; a decoder may replace it with one the body names), the caller's deadline
+    (time.monotonic(), None = none) and when the transport started on it
+    (time.perf_counter(), for the "parse" and "total" timings)."""
+
+    request_id: str
+    deadline: float | None = None
+    t_start: float = field(default_factory=time.perf_counter)
+
+    @classmethod
+    def begin(cls, request_id: str | None) -> Call:
+        """A call with the caller's request id (checked) or a new one."""
+        t0 = time.perf_counter()
+        return cls(check_request_id(request_id, new_request_id), t_start=t0)
+
+    def rename(self, request_id: str | None) -> None:
+        """The id the request itself names (OIP's `id`), when it names one."""
+        if request_id:
+            self.request_id = check_request_id(request_id, new_request_id)
 
 
 def in_fresh_thread(fn: Callable[..., Any], *args: Any) -> asyncio.Future:
@@ -90,24 +125,28 @@ class Service:
     def ready(self) -> bool:
         return not self.draining and self.repository.ready
 
-    async def detect(self, req: DetectRequest, request_id: str, *, deadline: float | None,
-                     parse_ms: float, t_start: float) -> DetectOutcome:
-        """Run one validated request on the version it names (or the default, latest)."""
+    async def detect(self, call: Call, decode: Callable[[], DetectRequest]) -> DetectOutcome:
+        """The one detect pipeline: `decode()` the transport's request (a `FieldError`
+        is 422 naming the field), run it on the version it names (or the default,
+        latest), and return the outcome for the transport to encode."""
+        with fields_checked():
+            req = decode()
+        parse_ms = (time.perf_counter() - call.t_start) * 1000.0
         if self.draining:
             raise ServiceError(ErrorKind.UNAVAILABLE, "the server is shutting down; retry on "
                                "another replica", retry_after=1.0)
         entry = self.repository.resolve(req.model, req.version)
         self.metrics.queue_depth.set(self.engine.pending)
-        res = await self.engine.run(entry, req.volume, req.params, deadline, request_id)
+        res = await self.engine.run(entry, req.volume, req.params, call.deadline,
+                                    call.request_id)
         timing = {"parse": parse_ms, "queue": res.queue_ms, "inference": res.inference_ms}
         for stage, ms in res.result.timing_ms.items():
             timing[f"model.{stage.removesuffix('_ms')}"] = ms
-        timing["total"] = (time.perf_counter() - t_start) * 1000.0
+        timing["total"] = (time.perf_counter() - call.t_start) * 1000.0
         self.metrics.observe_stages({k: timing[k] for k in ("parse", "queue", "inference",
                                                             "total")})
-        return DetectOutcome(result=res.result, request_id=request_id, timing_ms=timing,
-                             model=ModelRef(entry.name, entry.version, entry.digest),
-                             predicts_width=bool(entry.model.predicts_width))
+        return DetectOutcome(result=res.result, request_id=call.request_id, timing_ms=timing,
+                             model=ModelRef(entry.name, entry.version, entry.digest))
 
     # --- control --------------------------------------------------------------------------
 

@@ -18,10 +18,11 @@ from grpc_reflection.v1alpha import reflection
 
 from vgiga_proto import oip_pb2, oip_pb2_grpc, vgiga_pb2, vgiga_pb2_grpc
 from vgiga_service import oip
-from vgiga_service.app import Service, new_request_id, rejected_error
+from vgiga_service.app import Call, Service, rejected_error
 from vgiga_service.contract import (
+    DetectOutcome,
+    DetectRequest,
     ModelRef,
-    check_request_id,
     outcome_to_proto,
     parse_version,
     request_from_proto,
@@ -129,25 +130,32 @@ class _Guarded:
                                        model.name if model else "", model.version if model else "")
 
 
+    async def detect(self, name: str, context: grpc.aio.ServicerContext,
+                     request_id: str | None, decode: Callable[[], DetectRequest],
+                     encode: Callable[[DetectOutcome], Any]) -> Any:
+        """A detect over gRPC (`Detect` and OIP's `ModelInfer`): the call from
+        `request_id` and the RPC's deadline, then the service's pipeline with the
+        method's `decode` and `encode`."""
+        ids: list[str] = []
+
+        async def call() -> tuple[Any, ModelRef]:
+            c = Call.begin(request_id)
+            ids.append(c.request_id)
+            c.deadline = _deadline(context)
+            out = await self.service.detect(c, decode)
+            return encode(out), out.model
+
+        return await self.guard(name, context, call, ids)
+
+
 class GraspDetectionServicer(vgiga_pb2_grpc.GraspDetectionServicer, _Guarded):
     def __init__(self, service: Service) -> None:
         _Guarded.__init__(self, service, VGIGA_SERVICE)
 
     async def Detect(self, request: vgiga_pb2.DetectRequest,  # noqa: N802
                      context: grpc.aio.ServicerContext) -> vgiga_pb2.DetectResponse:
-        ids: list[str] = []
-
-        async def call() -> Any:
-            t0 = time.perf_counter()
-            rid = check_request_id(_metadata(context, "x-request-id"), new_request_id)
-            ids.append(rid)
-            req = request_from_proto(request)
-            out = await self.service.detect(req, rid, deadline=_deadline(context),
-                                            parse_ms=(time.perf_counter() - t0) * 1000.0,
-                                            t_start=t0)
-            return outcome_to_proto(out), out.model
-
-        return await self.guard("Detect", context, call, ids)
+        return await self.detect("Detect", context, _metadata(context, "x-request-id"),
+                                 lambda: request_from_proto(request), outcome_to_proto)
 
     async def ListModels(self, request: vgiga_pb2.ListModelsRequest,  # noqa: N802
                          context: grpc.aio.ServicerContext) -> vgiga_pb2.ListModelsResponse:
@@ -245,13 +253,7 @@ class InferenceServicer(oip_pb2_grpc.GRPCInferenceServiceServicer, _Guarded):
 
     async def ModelInfer(self, request: oip_pb2.ModelInferRequest,  # noqa: N802
                          context: grpc.aio.ServicerContext) -> oip_pb2.ModelInferResponse:
-        ids: list[str] = []
-
-        async def call() -> Any:
-            t0 = time.perf_counter()
-            rid = check_request_id(request.id or _metadata(context, "x-request-id"),
-                                   new_request_id)
-            ids.append(rid)
+        def decode() -> DetectRequest:
             raw = list(request.raw_input_contents)
             if raw and len(raw) != len(request.inputs):
                 raise invalid("raw_input_contents", f"has {len(raw)} entries for "
@@ -270,24 +272,24 @@ class InferenceServicer(oip_pb2_grpc.GRPCInferenceServiceServicer, _Guarded):
                     tensors.append(oip.tensor_from_list(t.name, t.datatype, shape, values))
             params = oip.params_from_proto(request.parameters)
             oip.check_outputs([o.name for o in request.outputs])
-            req = oip.request_from_tensors(tensors, params, request.model_name,
-                                           request.model_version or None)
-            out = await self.service.detect(req, rid, deadline=_deadline(context),
-                                            parse_ms=(time.perf_counter() - t0) * 1000.0,
-                                            t_start=t0)
-            wanted = [o.name for o in request.outputs]
-            outputs = oip.select_outputs(oip.output_tensors(out), wanted)
+            return oip.request_from_tensors(tensors, params, request.model_name,
+                                            request.model_version or None)
+
+        def encode(out: DetectOutcome) -> oip_pb2.ModelInferResponse:
+            outputs = oip.select_outputs(oip.output_tensors(out),
+                                         [o.name for o in request.outputs])
             resp = oip_pb2.ModelInferResponse(model_name=out.model.name,
-                                              model_version=str(out.model.version), id=rid)
+                                              model_version=str(out.model.version),
+                                              id=out.request_id)
             for k, v in oip.response_parameters(out).items():
                 resp.parameters[k].CopyFrom(_infer_param(v))
             for t in outputs:
                 resp.outputs.add(name=t.name, datatype=t.datatype, shape=t.shape)
                 resp.raw_output_contents.append(t.array.tobytes())
-            return resp, out.model
+            return resp
 
-        return await self.guard("ModelInfer", context, call, ids)
-
+        return await self.detect("ModelInfer", context,
+                                 request.id or _metadata(context, "x-request-id"), decode, encode)
 
 
 async def build_grpc_server(service: Service, host: str, port: int) -> tuple[grpc.aio.Server,

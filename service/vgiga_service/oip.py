@@ -1,9 +1,10 @@
 """The Open Inference Protocol (KServe / Triton v2) view of the detect contract.
 
 Inputs: `tsdf` FP32 [40, 40, 40] (or [1, 40, 40, 40]) in the wire encoding and an
-optional `origin` FP32/FP64 [3]; the other request fields travel as request
-`parameters` (num_samples, max_grasps, min_quality, temperature, seed, include_mesh,
-voxel_size), the model and version in the URL / `model_name` and `model_version`.
+optional `origin` FP32/FP64 [3] (every 3-vector request field is an input tensor); the
+other request fields of `vgiga_proto.request.FIELDS` travel as request `parameters`
+(num_samples, max_grasps, min_quality, temperature, seed, include_mesh, voxel_size), the
+model and version (the "route" fields) in the URL / `model_name` and `model_version`.
 Outputs, one row per grasp, best first: `grasp_position` FP64 [N, 3] (m),
 `grasp_orientation` FP64 [N, 4] (x, y, z, w), `grasp_width` FP64 [N] (m; only for models
 that predict a width), `grasp_quality` FP64 [N], `grasp_center` INT32 [N, 3],
@@ -11,9 +12,10 @@ that predict a width), `grasp_quality` FP64 [N], `grasp_center` INT32 [N, 3],
 `mesh_faces` INT32 [F, 3]. Response parameters carry `model_digest` and `timing_ms`
 (a JSON object as a string).
 
-Validation goes through `vgiga_service.contract`, so every check and message is the one
-the other transports give. Both OIP transports (REST JSON with the binary tensor
-extension, and gRPC) parse into `OipTensor`s and use the functions here.
+Validation goes through `vgiga_proto.request` and `vgiga_service.contract`, so every
+check and message is the one the other transports give. Both OIP transports (REST JSON
+with the binary tensor extension, and gRPC) parse into `OipTensor`s and use the
+functions here; the outputs are the detector's result arrays as they are.
 """
 
 from __future__ import annotations
@@ -28,16 +30,15 @@ import numpy as np
 
 import vgiga
 from vgiga_proto import grid, oip_pb2
+from vgiga_proto.request import FIELDS, check_grid, grid_from_bytes
 from vgiga_service.contract import (
-    FIELDS,
     DetectOutcome,
     DetectRequest,
     build_request,
-    check_grid,
-    grid_from_bytes,
     parse_fields,
     parse_json,
     parse_version,
+    wire_mesh,
 )
 from vgiga_service.errors import invalid
 
@@ -48,6 +49,11 @@ SERVER_NAME = "vgiga"
 EXTENSIONS = ["binary_tensor_data", "parameters"]
 # Parameters that steer the protocol itself, not the detect request.
 PROTOCOL_PARAMETERS = {"binary_data_output", "binary_data", "binary_data_size"}
+# Request fields that are input tensors (3-vectors); the route fields are in the URL /
+# model_name and model_version; every other field is a request parameter.
+TENSOR_FIELDS = tuple(n for n, s in FIELDS.items() if s.kind == "vec3")
+ROUTE_FIELDS = tuple(n for n, s in FIELDS.items() if s.target == "route")
+PARAMETER_FIELDS = tuple(n for n in FIELDS if n not in TENSOR_FIELDS + ROUTE_FIELDS)
 
 
 @dataclass
@@ -100,11 +106,11 @@ def request_from_tensors(tensors: list[OipTensor], parameters: Mapping[str, Any]
     for key, value in parameters.items():
         if key in PROTOCOL_PARAMETERS:
             continue
-        if key in ("model", "version"):
+        if key in ROUTE_FIELDS:
             raise invalid(f"parameters.{key}", "the model and version go in the URL / "
                           "model_name and model_version")
-        if key == "origin":
-            raise invalid("parameters.origin", "the origin is an input tensor ('origin', "
+        if key in TENSOR_FIELDS:
+            raise invalid(f"parameters.{key}", f"the {key} is an input tensor ({key!r}, "
                           "FP32 or FP64 [3]), not a parameter")
         # A string parameter reads as a query value would ("5", "true"), for clients that
         # send every parameter as a string; any other value must have the field's type.
@@ -119,10 +125,10 @@ def request_from_tensors(tensors: list[OipTensor], parameters: Mapping[str, Any]
     if twice:
         raise invalid(f"inputs[{twice[0]}]", "given twice; give each input once")
     by_name = {t.name: t for t in tensors}
-    unknown = set(by_name) - {"tsdf", "origin"}
+    unknown = set(by_name) - {"tsdf", *TENSOR_FIELDS}
     if unknown:
-        raise invalid(f"inputs[{sorted(unknown)[0]}]", "unknown input; inputs are tsdf and "
-                      "origin")
+        raise invalid(f"inputs[{sorted(unknown)[0]}]", "unknown input; inputs are "
+                      f"{' and '.join(['tsdf', *TENSOR_FIELDS])}")
     if "tsdf" not in by_name:
         raise invalid("tsdf", "input 'tsdf' (FP32 [40, 40, 40]) is required")
     t = by_name["tsdf"]
@@ -132,11 +138,12 @@ def request_from_tensors(tensors: list[OipTensor], parameters: Mapping[str, Any]
     if list(shape) != list(grid.SHAPE):
         raise invalid("tsdf.shape", f"must be {list(grid.SHAPE)}, got {t.shape}")
     values = check_grid(t.array.astype(np.float32).reshape(grid.SHAPE))
-    if "origin" in by_name:
-        o = by_name["origin"]
-        if o.datatype not in ("FP32", "FP64") or int(np.prod(o.shape)) != 3:
-            raise invalid("origin", f"must be FP32 or FP64 [3], got {o.datatype} {o.shape}")
-        fields.update(parse_fields({"origin": [float(v) for v in o.array]}, from_text=False))
+    for name in TENSOR_FIELDS:
+        if name in by_name:
+            o = by_name[name]
+            if o.datatype not in ("FP32", "FP64") or int(np.prod(o.shape)) != 3:
+                raise invalid(name, f"must be FP32 or FP64 [3], got {o.datatype} {o.shape}")
+            fields.update(parse_fields({name: [float(v) for v in o.array]}, from_text=False))
     return build_request(values, fields)
 
 
@@ -172,27 +179,24 @@ def params_from_proto(params: Mapping[str, oip_pb2.InferParameter]) -> dict[str,
 
 
 def output_tensors(out: DetectOutcome) -> list[OipTensor]:
-    g = out.result.grasps
-    n = len(g)
+    """The result's arrays as the protocol's output tensors, flat and little-endian."""
+    r = out.result
+    n = len(r)
     tensors = [
-        OipTensor("grasp_position", "FP64", [n, 3],
-                  np.array([x.position for x in g], dtype="<f8").reshape(-1)),
+        OipTensor("grasp_position", "FP64", [n, 3], r.positions.astype("<f8").reshape(-1)),
         OipTensor("grasp_orientation", "FP64", [n, 4],
-                  np.array([x.orientation for x in g], dtype="<f8").reshape(-1)),
+                  r.orientations.astype("<f8").reshape(-1)),
     ]
-    if out.predicts_width:
-        tensors.append(OipTensor("grasp_width", "FP64", [n],
-                                 np.array([x.width for x in g], dtype="<f8")))
+    if r.widths is not None:
+        tensors.append(OipTensor("grasp_width", "FP64", [n], r.widths.astype("<f8")))
     tensors += [
-        OipTensor("grasp_quality", "FP64", [n], np.array([x.quality for x in g], dtype="<f8")),
-        OipTensor("grasp_center", "INT32", [n, 3],
-                  np.array([x.center for x in g], dtype="<i4").reshape(-1)),
-        OipTensor("grasp_sample", "INT32", [n], np.array([x.sample for x in g], dtype="<i4")),
+        OipTensor("grasp_quality", "FP64", [n], r.qualities.astype("<f8")),
+        OipTensor("grasp_center", "INT32", [n, 3], r.centers.astype("<i4").reshape(-1)),
+        OipTensor("grasp_sample", "INT32", [n], r.samples.astype("<i4")),
     ]
-    mesh = out.result.mesh
+    mesh = wire_mesh(r)
     if mesh is not None:
-        v = np.ascontiguousarray(mesh.vertices, dtype="<f4")
-        f = np.ascontiguousarray(mesh.faces, dtype="<i4")
+        v, f = mesh
         tensors += [OipTensor("mesh_vertices", "FP32", [v.shape[0], 3], v.reshape(-1)),
                     OipTensor("mesh_faces", "INT32", [f.shape[0], 3], f.reshape(-1))]
     return tensors
@@ -320,7 +324,7 @@ def rest_response(out: DetectOutcome, doc: dict, params: Mapping[str, Any]
     return (text + b"".join(blobs), len(text)) if blobs else (text, None)
 
 
-INPUTS = [("tsdf", "FP32", [40, 40, 40]), ("origin", "FP64", [3])]
+INPUTS = [("tsdf", "FP32", list(grid.SHAPE)), *((n, "FP64", [3]) for n in TENSOR_FIELDS)]
 OUTPUTS = [("grasp_position", "FP64", [-1, 3]), ("grasp_orientation", "FP64", [-1, 4]),
            ("grasp_width", "FP64", [-1]), ("grasp_quality", "FP64", [-1]),
            ("grasp_center", "INT32", [-1, 3]), ("grasp_sample", "INT32", [-1]),
@@ -332,7 +336,7 @@ def model_metadata(name: str, versions: list[int], predicts_width: bool) -> dict
     return {"name": name, "versions": [str(v) for v in versions], "platform": PLATFORM,
             "inputs": [{"name": n, "datatype": d, "shape": s} for n, d, s in INPUTS],
             "outputs": [{"name": n, "datatype": d, "shape": s} for n, d, s in outputs],
-            "parameters": sorted(set(FIELDS) - {"model", "version", "origin"})}
+            "parameters": sorted(PARAMETER_FIELDS)}
 
 
 def server_metadata() -> dict:

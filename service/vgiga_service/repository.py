@@ -14,16 +14,64 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
+from vgiga.grasps import DetectParams, DetectResult, TsdfVolume
 from vgiga_service.errors import ErrorKind, ServiceError
 
 log = logging.getLogger("vgiga.service.repository")
 
 DEFAULT_FILE = "default"  # models/default: the default model's name, one line
+
+
+@runtime_checkable
+class ServedModel(Protocol):
+    """What the service needs of a loaded model version, whatever its family: the loader
+    (`vgiga.checkpoint.load_model_version` for the vgiga families) returns one, the
+    repository checks it with `verify()` before serving it, the engine calls `detect` /
+    `detect_batch`, and the model endpoints describe it. Another model family is served
+    by a loader that returns an object with these members."""
+
+    @property
+    def digest(self) -> str:
+        """sha256 of the weights: names exactly what answered."""
+        ...
+
+    @property
+    def predicts_width(self) -> bool: ...
+
+    @property
+    def stochastic(self) -> bool:
+        """Whether `num_samples` and `temperature` change its answer."""
+        ...
+
+    @property
+    def card(self) -> Mapping[str, Any]:
+        """The model card; its "name" must be the model's folder name."""
+        ...
+
+    @property
+    def config(self) -> Mapping[str, Any]: ...
+
+    def verify(self) -> None:
+        """Warm up and check itself; raise (the loader's checkpoint error) if unfit."""
+        ...
+
+    def detect(self, vol: TsdfVolume, params: DetectParams, max_samples: int | None = None,
+               cancelled: Callable[[], bool] | None = None) -> DetectResult:
+        """Ranked grasps for one grid. `max_samples`: raise `vgiga.inference.WorkLimitError`
+        before any work when the request would decode more grasp samples; `cancelled`:
+        asked now and then, stop with `vgiga.inference.CancelledError` when it says true."""
+        ...
+
+    def detect_batch(self, items: Sequence[tuple[TsdfVolume, DetectParams]],
+                     max_samples: int | None = None,
+                     cancelled: Callable[[], bool] | None = None) -> list[DetectResult]:
+        """`detect` of several grids at once; each result equals its `detect`."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -32,7 +80,7 @@ class LoadedVersion:
 
     name: str
     version: int
-    model: Any  # vgiga.checkpoint's loaded model: .detect, .detect_batch, .digest, ...
+    model: ServedModel
     path: Path
     fingerprint: tuple
     loaded_at: float
@@ -74,7 +122,7 @@ def _fingerprint(path: Path) -> tuple:
     return tuple(entries)
 
 
-def _default_loader() -> tuple[Callable[[Path], Any], type[Exception]]:
+def _default_loader() -> tuple[Callable[[Path], ServedModel], type[Exception]]:
     from vgiga.checkpoint import CheckpointError, load_model_version
 
     return load_model_version, CheckpointError
@@ -91,7 +139,7 @@ class ModelRepository:
         self,
         root: Path,
         default_model: str | None = None,
-        loader: Callable[[Path], Any] | None = None,
+        loader: Callable[[Path], ServedModel] | None = None,
         checkpoint_error: type[Exception] | None = None,
     ) -> None:
         self.root = Path(root)

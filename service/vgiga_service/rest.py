@@ -8,6 +8,7 @@ import json
 import math
 import time
 import zlib
+from collections.abc import Callable
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -19,10 +20,12 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 import vgiga
 from vgiga_service import oip
-from vgiga_service.app import Service, new_request_id, rejected_error
+from vgiga_service.app import Call, Service, new_request_id, rejected_error
 from vgiga_service.contract import (
     FIELDS,
     TSDF_NBYTES,
+    DetectOutcome,
+    DetectRequest,
     check_request_id,
     outcome_to_json,
     parse_json,
@@ -121,6 +124,23 @@ def parse_timeout(value: str | None) -> float | None:
     return time.monotonic() + ms / 1000.0
 
 
+async def serve_detect(service: Service, request: Request, limit: int,
+                       decode: Callable[[bytes, Call], DetectRequest],
+                       encode: Callable[[DetectOutcome], Response]) -> Response:
+    """A detect over REST (`/detect` and OIP's infer): the call from the request's
+    headers (X-Request-Id, X-Timeout-Ms), the body, then the service's pipeline with
+    the route's `decode` and `encode`."""
+    call = Call.begin(request.headers.get("x-request-id"))
+    request.state.call = call
+    call.deadline = parse_timeout(request.headers.get("x-timeout-ms"))
+    body = await read_body(request, limit)
+    out = await service.detect(call, lambda: decode(body, call))
+    request.state.model = out.model
+    response = encode(out)
+    response.headers["X-Request-Id"] = out.request_id
+    return response
+
+
 def _json_response(body: Any, status: int = 200, headers: dict | None = None) -> Response:
     return Response(json.dumps(body, separators=(",", ":")), status_code=status,
                     headers=headers, media_type="application/json")
@@ -158,7 +178,8 @@ def create_app(service: Service) -> FastAPI:
         headers = {}
         if err.retry_after is not None:
             headers["Retry-After"] = str(max(1, math.ceil(err.retry_after)))
-        rid = getattr(request.state, "request_id", None)
+        call = getattr(request.state, "call", None)
+        rid = None if call is None else call.request_id
         if rid is None:  # refused before the route read it, or a route without ids
             try:
                 rid = check_request_id(request.headers.get("x-request-id"), new_request_id)
@@ -206,32 +227,28 @@ def create_app(service: Service) -> FastAPI:
     @app.post("/detect", response_model=DetectResponse, responses=_ERRORS,
               openapi_extra=_detect_openapi(), summary="Ranked grasps for one TSDF volume")
     async def detect(request: Request) -> Response:
-        t0 = time.perf_counter()
-        rid = check_request_id(request.headers.get("x-request-id"), new_request_id)
-        request.state.request_id = rid
-        deadline = parse_timeout(request.headers.get("x-timeout-ms"))
-        body = await read_body(request, limit)
-        media = _media_type(request)
-        if media == "application/json":
-            if request.query_params:
-                name = next(iter(request.query_params))
-                raise invalid(name, "query parameters go with raw bodies; put fields in the "
-                              "JSON body")
-            req = request_from_json(parse_json(body))
-        elif media in RAW_TYPES:
-            for key in request.query_params:
-                if len(request.query_params.getlist(key)) > 1:
-                    raise invalid(key, f"given {len(request.query_params.getlist(key))} "
-                                  "times in the query; give each field once")
-            req = request_from_raw(body, media, dict(request.query_params))
-        else:
+        def decode(body: bytes, call: Call) -> DetectRequest:
+            media = _media_type(request)
+            if media == "application/json":
+                if request.query_params:
+                    name = next(iter(request.query_params))
+                    raise invalid(name, "query parameters go with raw bodies; put fields in "
+                                  "the JSON body")
+                return request_from_json(parse_json(body))
+            if media in RAW_TYPES:
+                for key in request.query_params:
+                    if len(request.query_params.getlist(key)) > 1:
+                        raise invalid(key, f"given {len(request.query_params.getlist(key))} "
+                                      "times in the query; give each field once")
+                return request_from_raw(body, media, dict(request.query_params))
             raise ServiceError(ErrorKind.UNSUPPORTED_MEDIA_TYPE, f"Content-Type {media!r} is "
                                "not supported; use application/json, application/octet-stream "
                                "or application/x-npy", field="Content-Type")
-        out = await service.detect(req, rid, deadline=deadline,
-                                   parse_ms=(time.perf_counter() - t0) * 1000.0, t_start=t0)
-        request.state.model = out.model
-        return _json_response(outcome_to_json(out), headers={"X-Request-Id": rid})
+
+        def encode(out: DetectOutcome) -> Response:
+            return _json_response(outcome_to_json(out))
+
+        return await serve_detect(service, request, limit, decode, encode)
 
     # --- models -----------------------------------------------------------------------
 
@@ -324,29 +341,24 @@ def _add_oip_routes(app: FastAPI, service: Service, limit: int) -> None:
         return model_ready(name, version)
 
     async def infer(request: Request, name: str, version: str | None) -> Response:
-        t0 = time.perf_counter()
-        # The header's id (or a new one) until the body is read, so that an answer to a
-        # body that cannot be read carries an id too; the inference header's `id` wins.
-        rid = check_request_id(request.headers.get("x-request-id"), new_request_id)
-        request.state.request_id = rid
-        deadline = parse_timeout(request.headers.get("x-timeout-ms"))
-        body = await read_body(request, limit)
-        doc, tensors = oip.parse_rest_body(body, request.headers.get(OIP_HEADER_LENGTH))
-        if doc.get("id"):
-            rid = check_request_id(doc["id"], new_request_id)
-            request.state.request_id = rid
-        params = oip.params_from_json(doc.get("parameters"))
-        req = oip.request_from_tensors(tensors, params, name, version)
-        out = await service.detect(req, rid, deadline=deadline,
-                                   parse_ms=(time.perf_counter() - t0) * 1000.0, t_start=t0)
-        request.state.model = out.model
-        content, head_len = oip.rest_response(out, doc, params)
-        if head_len is None:
-            return Response(content, media_type="application/json",
-                            headers={"X-Request-Id": rid})
-        return Response(content, media_type="application/octet-stream",
-                        headers={"Inference-Header-Content-Length": str(head_len),
-                                 "X-Request-Id": rid})
+        found: dict[str, Any] = {}
+
+        def decode(body: bytes, call: Call) -> DetectRequest:
+            # The header's id until the body is read, so that an answer to a body that
+            # cannot be read carries an id too; the inference header's `id` wins.
+            doc, tensors = oip.parse_rest_body(body, request.headers.get(OIP_HEADER_LENGTH))
+            call.rename(doc.get("id"))
+            found["doc"], found["params"] = doc, oip.params_from_json(doc.get("parameters"))
+            return oip.request_from_tensors(tensors, found["params"], name, version)
+
+        def encode(out: DetectOutcome) -> Response:
+            content, head_len = oip.rest_response(out, found["doc"], found["params"])
+            if head_len is None:
+                return Response(content, media_type="application/json")
+            return Response(content, media_type="application/octet-stream",
+                            headers={"Inference-Header-Content-Length": str(head_len)})
+
+        return await serve_detect(service, request, limit, decode, encode)
 
     @app.post("/v2/models/{name}/infer", tags=["OIP v2"])
     async def infer_latest(name: str, request: Request) -> Response:
