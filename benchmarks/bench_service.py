@@ -44,7 +44,7 @@ def pct(xs: list[float], q: float) -> float:
 
 
 def start_server(models: Path, args: list[str]) -> tuple[subprocess.Popen, dict]:
-    cmd = [sys.executable, "-m", "vgiga.cli", "serve", "--models", str(models), "--host",
+    cmd = [sys.executable, "-m", "vgiga_cli", "serve", "--models", str(models), "--host",
            "127.0.0.1", "--http-port", "0", "--grpc-port", "0", "--log-level", "warning", *args]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     line = proc.stdout.readline()  # type: ignore[union-attr]

@@ -31,7 +31,7 @@ from vgiga.config import ConfigError, ModelConfig, from_dict, to_dict
 from vgiga.grasps import DetectParams, TsdfVolume
 from vgiga.models import default_config
 from vgiga.synthetic import demo_tsdf
-from vgiga.train import parse_overrides
+from vgiga.train_cli import parse_overrides
 
 DEFAULT_SHAPES = [
     "version4-shape=",

@@ -15,6 +15,7 @@ COPY pyproject.toml README.md ./
 # The whole project (one distribution: every package, whatever the extra), so that
 # the `vgiga` command finds all its subcommands; the extra picks the dependencies.
 COPY vgiga/ vgiga/
+COPY cli/ cli/
 COPY proto/ proto/
 COPY client/ client/
 COPY service/ service/

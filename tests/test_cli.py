@@ -1,16 +1,49 @@
+import argparse
+import re
 import subprocess
 import sys
 
 import pytest
 
-from vgiga import cli
+from vgiga_cli import app as cli
+
+# Every subcommand, in the order of `vgiga --help` (harness, model core, service, client),
+# and the component whose handler runs it.
+COMMANDS = {"scene": "vgiga_sim", "generate": "vgiga_sim", "balance": "vgiga_sim",
+            "evaluate": "vgiga_sim", "diversity": "vgiga_sim", "demo": "vgiga_sim",
+            "train": "vgiga", "export": "vgiga", "calibrate": "vgiga", "serve": "vgiga_service",
+            "detect": "vgiga_client", "models": "vgiga_client"}
+
+
+def _subcommands(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    (action,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    return dict(action.choices)
+
+
+def _help_listing(help_text: str) -> list[str]:
+    """The command names of the "subcommands:" section of `vgiga --help`, in order."""
+    section = help_text.split("subcommands:\n", 1)[1]
+    return re.findall(r"^    (\S+)", section, flags=re.MULTILINE)
 
 
 def test_every_component_registers_its_commands() -> None:
-    help_text = cli.build_parser().format_help()
-    for cmd in ("scene", "generate", "balance", "evaluate", "diversity", "demo", "train",
-                "export", "serve", "detect", "models"):
-        assert cmd in help_text
+    """The entry points of every component give exactly these subcommands, in help
+    order, each run by a handler of its own component."""
+    parser = cli.build_parser()
+    subs = _subcommands(parser)
+    assert list(subs) == list(COMMANDS)
+    assert _help_listing(parser.format_help()) == list(COMMANDS)
+    for name, sub in subs.items():
+        handler = sub.get_default("_handler")
+        assert handler.split(".")[0] == COMMANDS[name], (name, handler)
+
+
+def test_the_installed_program_lists_the_same_commands() -> None:
+    """`python -m vgiga_cli --help` (what the `vgiga` script runs) lists them too."""
+    r = subprocess.run([sys.executable, "-m", "vgiga_cli", "--help"], capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert _help_listing(r.stdout) == list(COMMANDS)
 
 
 @pytest.mark.parametrize(("blocked", "argv", "extra"), [
@@ -29,7 +62,7 @@ def test_missing_extra_names_the_extra(tmp_path, blocked: str, argv: list[str],
                        f"name='{blocked}')\n")
     argv = [a.format(tmp=tmp_path) for a in argv]
     code = (f"import sys; sys.path.insert(0, {str(tmp_path)!r}); "
-            "from vgiga.cli import main; "
+            "from vgiga_cli import main; "
             f"sys.exit(main({argv!r}))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        timeout=120)
@@ -39,7 +72,6 @@ def test_missing_extra_names_the_extra(tmp_path, blocked: str, argv: list[str],
 
 
 def test_a_missing_component_package_drops_only_its_commands(monkeypatch) -> None:
-    monkeypatch.setattr(cli, "COMMAND_MODULES", ("vgiga_not_installed.commands",
-                                                 "vgiga.commands"))
-    help_text = cli.build_parser().format_help()
-    assert "train" in help_text and "serve" not in help_text
+    monkeypatch.setattr(cli, "command_sources", lambda: [
+        ("gone", "vgiga_not_installed.commands:register"), ("core", "vgiga.commands:register")])
+    assert list(_subcommands(cli.build_parser())) == ["train", "export", "calibrate"]

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 
-from vgiga.cli import add_command
 
-
-def register(sub: argparse._SubParsersAction) -> None:
-    p = add_command(
-        sub, "train", handler="vgiga.train:train_command", extra="core",
+def register(add: Callable[..., argparse.ArgumentParser]) -> None:
+    """Declare the subcommands through `add` (vgiga_cli.app.add_command)."""
+    p = add(
+        "train", handler="vgiga.train_cli:train_command", extra="core",
         help="train a registered model (giga, vgiga, vgiga-cvae) on a dataset directory",
     )
     p.add_argument("--dataset", required=True, help="dataset directory (docs/dataset_format.md)")
@@ -56,8 +56,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="model config override, e.g. --set kl_weight=0.01 (repeatable)")
 
-    e = add_command(
-        sub, "export", handler="vgiga.checkpoint:export_command", extra="core",
+    e = add(
+        "export", handler="vgiga.checkpoint:export_command", extra="core",
         help="copy a run's checkpoint into a model repository as models/NAME/VERSION",
     )
     e.add_argument("run_dir", help="run directory written by `vgiga train`")
@@ -70,8 +70,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="overwrite an existing version (refused without it: versions are "
                         "written once)")
 
-    c = add_command(
-        sub, "calibrate", handler="vgiga.calibrate:calibrate_command", extra="core",
+    c = add(
+        "calibrate", handler="vgiga.calibrate:calibrate_command", extra="core",
         help="fit a model version's quality calibration on its own validation split and "
              "write it as a new version (same weights)",
     )

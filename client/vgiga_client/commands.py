@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
-
-from vgiga.cli import add_command
+from collections.abc import Callable
 
 
 def _server_args(p: argparse.ArgumentParser) -> None:
@@ -17,13 +16,14 @@ def _server_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timeout", type=float, default=30.0, help="deadline, s")
 
 
-def register(sub: argparse._SubParsersAction) -> None:
-    p = add_command(sub, "detect", handler="vgiga_client.cli:detect", extra=None,
-                    help="ranked grasps for a TSDF file from a running server",
-                    description="Send TSDF (a .npy of a (40, 40, 40) float grid in the wire "
-                    "encoding, or a dataset scene .npz with a 'tsdf' array) to a vgiga "
-                    "server and print the ranked grasps. Unset options take the server's "
-                    "defaults.")
+def register(add: Callable[..., argparse.ArgumentParser]) -> None:
+    """Declare the subcommands through `add` (vgiga_cli.app.add_command)."""
+    p = add("detect", handler="vgiga_client.cli:detect", extra=None,
+            help="ranked grasps for a TSDF file from a running server",
+            description="Send TSDF (a .npy of a (40, 40, 40) float grid in the wire "
+            "encoding, or a dataset scene .npz with a 'tsdf' array) to a vgiga "
+            "server and print the ranked grasps. Unset options take the server's "
+            "defaults.")
     p.add_argument("tsdf", help="TSDF.npy or scene .npz")
     _server_args(p)
     p.add_argument("--model", default=None)
@@ -37,6 +37,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="m, corner of voxel (0, 0, 0) in your frame")
     p.add_argument("--voxel-size", type=float, default=None, help="m")
 
-    p = add_command(sub, "models", handler="vgiga_client.cli:models", extra=None,
-                    help="list the models and versions a running server serves")
+    p = add("models", handler="vgiga_client.cli:models", extra=None,
+            help="list the models and versions a running server serves")
     _server_args(p)

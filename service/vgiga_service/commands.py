@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 
-from vgiga.cli import add_command
 
-
-def register(sub: argparse._SubParsersAction) -> None:
-    p = add_command(
-        sub, "serve", handler="vgiga_service.commands_impl:serve", extra="service",
+def register(add: Callable[..., argparse.ArgumentParser]) -> None:
+    """Declare the subcommands through `add` (vgiga_cli.app.add_command)."""
+    p = add(
+        "serve", handler="vgiga_service.commands_impl:serve", extra="service",
         help="run the grasp-detection server (REST + gRPC) on a model repository",
         description="Serve every model under MODELS/<name>/<version>/ over REST (FastAPI) "
                     "and gRPC in one process. Every flag also reads VGIGA_<FLAG> from the "

@@ -1,19 +1,19 @@
 """Subcommands of the simulation harness (argparse only; handlers imported when run).
 
 Other harness commands (data generation, evaluation) register here too: add a call to
-`add_command` in `register`.
+`add` in `register`.
 """
 
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 
-from vgiga.cli import add_command
 
-
-def register(sub: argparse._SubParsersAction) -> None:
-    p = add_command(
-        sub, "scene", handler="vgiga_sim.scene_cmd:scene_command", extra="sim",
+def register(add: Callable[..., argparse.ArgumentParser]) -> None:
+    """Declare the subcommands through `add` (vgiga_cli.app.add_command)."""
+    p = add(
+        "scene", handler="vgiga_sim.scene_cmd:scene_command", extra="sim",
         help="build a pile or packed clutter scene; write its spec, TSDF and a picture",
         description="Build a clutter scene in PyBullet and write DIR/scene.json (the spec "
                     "it can be rebuilt from), DIR/tsdf.npy (float32 (40, 40, 40), the wire "
@@ -37,8 +37,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
     # Data generation (datagen_runner.py, datagen_clean.py).
-    p = add_command(
-        sub, "generate", handler="vgiga_sim.datagen_runner:generate_command", extra="sim",
+    p = add(
+        "generate", handler="vgiga_sim.datagen_runner:generate_command", extra="sim",
         help="make a self-supervised grasp dataset (every yaw of every grasp point labelled)",
         description="Make pile or packed scenes, sample grasp points on their 6-view point "
                     "cloud, try 6 distinct yaws at each with the simulated hand and write "
@@ -65,8 +65,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="spread scenes over the Ray cluster at ADDRESS ('auto' for the "
                         "running one, 'local' for a private local instance); needs [ray]")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p = add_command(
-        sub, "balance", handler="vgiga_sim.datagen_clean:balance_command", extra="sim",
+    p = add(
+        "balance", handler="vgiga_sim.datagen_clean:balance_command", extra="sim",
         help="clean and balance a generated dataset (writes selections, deletes nothing)",
         description="GIGA's cleaning and balancing as selections: DATASET/splits/clean.json "
                     "(grasp points with x, y, z in [0.02, 0.28] m) and splits/balanced.json "
@@ -78,8 +78,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     # Clutter-removal benchmark and diversity measurement (evaluate_cli.py).
     from vgiga_sim import evaluate_cli
 
-    p = add_command(
-        sub, "evaluate", handler="vgiga_sim.evaluate_cli:evaluate_command", extra="sim",
+    p = add(
+        "evaluate", handler="vgiga_sim.evaluate_cli:evaluate_command", extra="sim",
         help="clutter-removal benchmark (GSR, DR) of one or more models on a running server",
         description="GIGA's clutter-removal protocol against a server, through the client: "
                     "per round 5 objects from a seed of (seed, round), identical for every "
@@ -90,8 +90,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "report.md and PNGs.",
     )
     evaluate_cli.add_evaluate_arguments(p)
-    p = add_command(
-        sub, "diversity", handler="vgiga_sim.evaluate_cli:diversity_command", extra="sim",
+    p = add(
+        "diversity", handler="vgiga_sim.evaluate_cli:diversity_command", extra="sim",
         help="grasp diversity of models against dense simulated ground truth",
         description="On fixed test scenes, build ground-truth successful grasps by dense "
                     "sampling in the simulator, then report per model the coverage (2 cm, "
@@ -102,8 +102,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     evaluate_cli.add_diversity_arguments(p)
 
     # The main job (demo.py): server on the shipped default model + a short evaluation.
-    p = add_command(
-        sub, "demo", handler="vgiga_sim.demo:demo_command", extra="sim",
+    p = add(
+        "demo", handler="vgiga_sim.demo:demo_command", extra="sim",
         help="the main job: serve the shipped default model and run a short clutter-removal "
              "evaluation (pile and packed) against it through the API",
         description="Start `vgiga serve` on the model repository (default: the repository's "

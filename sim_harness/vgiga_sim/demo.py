@@ -52,7 +52,7 @@ class ServerProcess:
         self.http_port = free_port()
         self.grpc_port = free_port()
         self.log_path = log_path
-        cmd = [sys.executable, "-m", "vgiga.cli", "serve", "--models", str(models),
+        cmd = [sys.executable, "-m", "vgiga_cli", "serve", "--models", str(models),
                "--host", "127.0.0.1", "--http-port", str(self.http_port),
                "--grpc-port", str(self.grpc_port), *(extra_args or [])]
         log_path.parent.mkdir(parents=True, exist_ok=True)

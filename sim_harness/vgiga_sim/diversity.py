@@ -40,13 +40,13 @@ from vgiga_sim.evaluate import (
     EvaluationError,
     ModelRef,
     RunSettings,
-    atomic_write,
     check_options,
     check_scenes,
     derive_seed,
     resolve_models,
     retry_call,
 )
+from vgiga_sim.files import atomic_write
 from vgiga_sim.gripper import Outcome
 from vgiga_sim.scenes import generate_scene
 from vgiga_sim.transform import Transform

@@ -12,11 +12,11 @@ import torch
 
 from vgiga.calibrate import apply_platt, calibration_figures, fit_platt
 from vgiga.checkpoint import load_model_version
-from vgiga.cli import main
 from vgiga.config import ConfigError
 from vgiga.grasps import DetectParams, TsdfVolume
 from vgiga.inference import calibrate_quality
 from vgiga.synthetic import demo_tsdf, write_dataset
+from vgiga_cli import main
 
 SMALL = ["--set", "c_dim=8", "--set", "unet_start_filters=8", "--set", "hidden=16"]
 

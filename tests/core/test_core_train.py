@@ -11,7 +11,7 @@ import torch
 from safetensors.torch import load_file
 
 from vgiga.checkpoint import load_model_version
-from vgiga.cli import main
+from vgiga_cli import main
 
 SMALL = ["--set", "c_dim=8", "--set", "unet_start_filters=8", "--set", "hidden=16"]
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import shutil
 
-from vgiga.cli import main
 from vgiga.synthetic import write_dataset
+from vgiga_cli import main
 
 
 def test_balance_names_a_damaged_manifest_or_scene_and_writes_nothing(tmp_path, capsys):

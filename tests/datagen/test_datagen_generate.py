@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vgiga.cli import main
+from vgiga_cli import main
 from vgiga_sim.datagen import YAW_COUNT, GenerateConfig
 from vgiga_sim.datagen_clean import select
 from vgiga_sim.datagen_runner import DatasetError, generate
@@ -140,7 +140,7 @@ def _default_sigint() -> None:
 
 
 def run_cli(args: list[str], quiet: bool = True) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "vgiga.cli", "generate", *args, *CLI]
+    return subprocess.Popen([sys.executable, "-m", "vgiga_cli", "generate", *args, *CLI]
                             + (["--quiet"] if quiet else []),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             preexec_fn=_default_sigint)

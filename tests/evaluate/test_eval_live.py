@@ -109,7 +109,7 @@ def test_models_see_identical_scenes_whatever_the_workers(live_server, tmp_path)
 def test_cli_over_grpc_prints_the_summary(live_server, tmp_path):
     out = tmp_path / "cli"
     proc = subprocess.run(
-        [sys.executable, "-m", "vgiga.cli", "evaluate", "--server", live_server.grpc, "--grpc",
+        [sys.executable, "-m", "vgiga_cli", "evaluate", "--server", live_server.grpc, "--grpc",
          "--model", "giga", "--rounds", "1", "--seeds", "3", "--out", str(out),
          "--num-samples", "2", "--max-grasps", "8", "--no-progress", "--figure-steps", "0"],
         capture_output=True, text=True, timeout=120)
@@ -182,7 +182,7 @@ def test_cli_errors_are_one_line_before_any_round(live_server, tmp_path):
         (["--server", live_server.url, "--seeds", "-1"], 2, "seeds must be >= 0"),
     ]
     for args, code, says in cases:
-        argv = [sys.executable, "-m", "vgiga.cli", "evaluate", "--rounds", "1", "--seeds", "0",
+        argv = [sys.executable, "-m", "vgiga_cli", "evaluate", "--rounds", "1", "--seeds", "0",
                 "--out", str(tmp_path / "o"), "--no-progress", "--figure-steps", "0", *args]
         proc = subprocess.run(argv, capture_output=True, text=True, timeout=120)
         assert proc.returncode == code, (args, proc.stderr)
@@ -191,7 +191,7 @@ def test_cli_errors_are_one_line_before_any_round(live_server, tmp_path):
     # `vgiga demo` checks the same before it starts a server
     for args, says in ((["--rounds", "0"], "rounds must be >= 1"),
                        (["--out", str(tmp_path / "afile")], "is a file, not a folder")):
-        proc = subprocess.run([sys.executable, "-m", "vgiga.cli", "demo", *args],
+        proc = subprocess.run([sys.executable, "-m", "vgiga_cli", "demo", *args],
                               capture_output=True, text=True, timeout=120)
         assert proc.returncode == 2 and says in proc.stderr, proc.stderr
         assert "[demo] starting the server" not in proc.stdout

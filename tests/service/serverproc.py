@@ -80,7 +80,7 @@ class Server:
 
 def start_server(repo: Path, log: Path, *args: str, env: dict | None = None,
                  cwd: Path | None = None) -> Server:
-    cmd = [sys.executable, "-m", "vgiga.cli", "serve", "--models", str(repo),
+    cmd = [sys.executable, "-m", "vgiga_cli", "serve", "--models", str(repo),
            "--host", "127.0.0.1", "--http-port", "0", "--grpc-port", "0",
            "--drain-timeout-s", "10", "--log-level", "warning", *args]
     full_env = {k: v for k, v in os.environ.items() if not k.startswith("VGIGA_")}

@@ -49,7 +49,7 @@ def test_importing_the_client_does_not_import_torch() -> None:
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
-    return _run(sys.executable, "-m", "vgiga.cli", *args)
+    return _run(sys.executable, "-m", "vgiga_cli", *args)
 
 
 def test_vgiga_detect_prints_the_ranked_grasps(server: Server, npy: Path,
@@ -241,7 +241,7 @@ def test_vgiga_detect_names_a_file_it_cannot_read(server: Server, tmp_path: Path
 
 
 def test_a_reader_that_leaves_early_is_no_traceback(server: Server) -> None:
-    p = subprocess.Popen([sys.executable, "-m", "vgiga.cli", "models", "--server", server.url],
+    p = subprocess.Popen([sys.executable, "-m", "vgiga_cli", "models", "--server", server.url],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     assert p.stdout is not None and p.stderr is not None
     p.stdout.close()  # as `| head -0` does

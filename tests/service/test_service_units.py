@@ -340,7 +340,7 @@ def test_serve_refuses_a_setting_it_cannot_start_with_in_one_line(
     busy.listen()
     try:
         argv = [a.format(tmp=tmp_path, busy=busy.getsockname()[1]) for a in args]
-        r = subprocess.run([sys.executable, "-m", "vgiga.cli", "serve", "--grpc-port", "-1",
+        r = subprocess.run([sys.executable, "-m", "vgiga_cli", "serve", "--grpc-port", "-1",
                             "--models", str(tmp_path), *argv],
                            capture_output=True, text=True, timeout=120)
     finally:

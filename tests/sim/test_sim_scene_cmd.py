@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vgiga.cli import main
+from vgiga_cli import main
 from vgiga_proto import grid
 from vgiga_sim.scenes import SceneSpec
 

@@ -1,10 +1,13 @@
-"""The `vgiga` command line: one program, one subcommand per job.
+"""The `vgiga` program: it finds the subcommands, runs the one asked for, and turns a
+missing extra, Ctrl-C and SIGTERM into a clear message and exit status.
 
-Each component registers its subcommands in a light `commands` module (argparse only,
-no heavy imports), naming a handler "module:function" and the extra it needs. The
-handler is imported only when its subcommand runs, so `vgiga --help` and the client
-subcommands work on a client-only install, and a subcommand whose extra is missing says
-which extra to install instead of printing a traceback.
+Each component declares a light `commands` module (argparse only, no heavy imports) as
+an entry point of the group `vgiga.commands` in pyproject.toml. Its `register(add)`
+calls `add(name, handler="module:function", extra=..., help=...)` once per subcommand
+and fills in the returned parser's arguments; the component imports nothing from this
+package. The handler is imported only when its subcommand runs, so `vgiga --help` and the
+client subcommands work on a client-only install, and a subcommand whose extra is
+missing says which extra to install instead of printing a traceback.
 """
 
 from __future__ import annotations
@@ -16,14 +19,12 @@ import signal
 import sys
 import threading
 from collections.abc import Callable, Sequence
+from functools import partial
+from importlib.metadata import entry_points
 
-# Components that contribute subcommands. Order = order in `vgiga --help`.
-COMMAND_MODULES = (
-    "vgiga_sim.commands",
-    "vgiga.commands",
-    "vgiga_service.commands",
-    "vgiga_client.commands",
-)
+GROUP = "vgiga.commands"
+# Entry-point names in the order of `vgiga --help`; others follow in name order.
+HELP_ORDER = ("sim", "core", "service", "client")
 
 # Third-party top-level modules that each extra brings.
 EXTRA_MODULES = {
@@ -48,7 +49,8 @@ def add_command(
     help: str,
     description: str | None = None,
 ) -> argparse.ArgumentParser:
-    """Add a subcommand whose implementation is `handler` ("module:function")."""
+    """Add a subcommand whose implementation is `handler` ("module:function"); a
+    component's `register` gets this with `sub` bound."""
     parser = sub.add_parser(
         name,
         help=help,
@@ -57,6 +59,13 @@ def add_command(
     )
     parser.set_defaults(_handler=handler, _extra=extra, _command=name)
     return parser
+
+
+def command_sources() -> list[tuple[str, str]]:
+    """(entry-point name, "module:register") of every installed component, in help order."""
+    found = {ep.name: ep.value for ep in entry_points(group=GROUP)}
+    rank = {name: i for i, name in enumerate(HELP_ORDER)}
+    return sorted(found.items(), key=lambda item: (rank.get(item[0], len(rank)), item[0]))
 
 
 def _missing_extra(exc: ModuleNotFoundError, extra: str | None,
@@ -92,14 +101,15 @@ def build_parser() -> argparse.ArgumentParser:
         description="Variational GIGA: grasp inference service, simulator, training, benchmark.",
     )
     sub = parser.add_subparsers(title="subcommands", metavar="COMMAND")
-    for name in COMMAND_MODULES:
+    for _, target in command_sources():
+        module_name, func_name = target.split(":")
         try:
-            module = importlib.import_module(name)
+            module = importlib.import_module(module_name)
         except ModuleNotFoundError as exc:
-            if exc.name in (name, name.split(".")[0]):
+            if exc.name in (module_name, module_name.split(".")[0]):
                 continue  # that component is not installed
             raise
-        module.register(sub)
+        getattr(module, func_name)(partial(add_command, sub))
     return parser
 
 
@@ -153,7 +163,3 @@ def main(argv: Sequence[str] | None = None) -> int:
         os.dup2(devnull, sys.stdout.fileno())  # so the interpreter's final flush is quiet
         return 1
     return int(code or 0)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,0 +1,206 @@
+"""One clutter-removal round, played by a worker that owns a World, a camera, a gripper
+and a client."""
+
+from __future__ import annotations
+
+import io
+import json
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from vgiga_client import Client
+from vgiga_proto.grid import MAX_OPENING
+from vgiga_sim import camera, metrics, noise, tsdf
+from vgiga_sim.evaluate.server import RETRYABLE, retry_call
+from vgiga_sim.evaluate.settings import (
+    EvalConfig,
+    ModelRef,
+    detect_seed,
+    noise_seed,
+    scene_seed,
+)
+from vgiga_sim.gripper import Gripper
+from vgiga_sim.scenes import generate_scene
+from vgiga_sim.transform import Transform
+from vgiga_sim.world import World
+
+
+class RoundRunner:
+    """A World, the side-view camera, a gripper and a client: what one worker owns."""
+
+    def __init__(self, cfg: EvalConfig) -> None:
+        self.cfg = cfg
+        self.world = World(0)
+        self.gripper = Gripper(self.world)
+        self.intrinsic = camera.CameraIntrinsic()
+        self.extrinsic = camera.eval_side_view()
+        self.client = Client(cfg.server, transport=cfg.transport, timeout=cfg.request_timeout_s)
+        self._cloud_pool = ThreadPoolExecutor(1, thread_name_prefix="cloud")
+
+    def close(self) -> None:
+        self._cloud_pool.shutdown()
+        self.world.close()
+        self.client.close()
+
+    def observe(self, rng: np.random.Generator, rgb: bool = False
+                ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray | None]:
+        """Render the side view with noise; (40^3 wire-encoded TSDF, the noisy depth image,
+        seconds spent on the 40^3 fusion, rgb or None)."""
+        depth, image = camera.render(self.world.client, self.intrinsic, self.extrinsic, rgb=rgb)
+        depth = noise.apply_noise(depth, self.cfg.noise, rng)
+        t0 = time.perf_counter()
+        grid40 = tsdf.fuse([depth], [self.extrinsic], self.intrinsic).get_grid()
+        return grid40, depth, time.perf_counter() - t0, image
+
+    def cloud_points(self, depth: np.ndarray) -> tuple[int, float]:
+        """(points in the cropped 120^3 cloud of `depth`, seconds it took)."""
+        t0 = time.perf_counter()
+        cloud = tsdf.fuse([depth], [self.extrinsic], self.intrinsic,
+                          resolution=tsdf.CLOUD_RESOLUTION).get_cloud()
+        return len(cloud), time.perf_counter() - t0
+
+    def detect(self, model: ModelRef, volume: np.ndarray, seed: int,
+               retries: list[dict[str, Any]]) -> tuple[Any, float]:
+        """One detect request with retry and backoff; (response, client-side latency ms)."""
+        cfg = self.cfg
+        options = cfg.detect_options()
+
+        def call() -> tuple[Any, float]:
+            t0 = time.perf_counter()
+            resp = self.client.detect(volume, model=model.name, version=model.version,
+                                      seed=seed, **options)
+            return resp, 1000.0 * (time.perf_counter() - t0)
+
+        def note(exc: BaseException, delay: float) -> None:
+            retries.append({"error": f"{type(exc).__name__}: {exc}", "wait_s": delay,
+                            "time": time.time()})
+            tqdm.write(f"server: {type(exc).__name__}: {exc}; retrying in {delay:g} s",
+                       file=sys.stderr)
+
+        return retry_call(call, initial_s=cfg.retry_initial_s, max_s=cfg.retry_max_s,
+                          budget_s=cfg.retry_budget_s, retryable=RETRYABLE, on_retry=note)
+
+    def run(self, model: ModelRef, seed: int, round_id: int, capture: bool
+            ) -> tuple[dict[str, Any], dict[str, bytes]]:
+        """Play one round: (the record written to rounds/<model>/<seed>-<round>.json,
+        {file name: npz bytes} of the first `figure_steps` steps when `capture`). Nothing
+        is written here: the caller owns the output folder (workers may be remote).
+
+        `phases_s` splits its wall time: scene generation, observation (render, noise, 40^3
+        fusion), detect requests (client side, retries included) and grasp execution;
+        `cloud` (the 120^3 fusion) runs during the detect requests."""
+        cfg = self.cfg
+        t_start = time.perf_counter()
+        phases = dict.fromkeys(("scene", "observe", "cloud", "detect", "execute"), 0.0)
+        s_seed = scene_seed(seed, round_id)
+        spec = generate_scene(self.world, cfg.scene, cfg.num_objects, s_seed, cfg.object_set)
+        phases["scene"] = time.perf_counter() - t_start
+        objects = self.world.num_objects
+        rng = np.random.default_rng(noise_seed(seed, round_id))
+        rule = metrics.ConsecutiveFailures(cfg.max_consecutive_failures)
+        steps: list[dict[str, Any]] = []
+        retries: list[dict[str, Any]] = []
+        requests: list[dict[str, Any]] = []
+        snapshots: dict[str, bytes] = {}
+        successes = 0
+        # Every success removes an object and failures come at most `limit` in a row, so
+        # a round has at most objects * (limit + 1) attempts; the cap only guards a
+        # simulator that reports success without removing anything.
+        step_cap = objects * (cfg.max_consecutive_failures + 1)
+        end = "cleared"
+        for step in range(step_cap + 1):
+            if self.world.num_objects == 0:
+                end = "cleared"
+                break
+            if rule.exhausted:
+                end = "consecutive_failures"
+                break
+            if step == step_cap:
+                end = "step_limit"
+                break
+            snap = capture and step < cfg.figure_steps
+            t0 = time.perf_counter()
+            volume, depth, integration_s, rgb = self.observe(rng, rgb=snap)
+            phases["observe"] += time.perf_counter() - t0
+            # The 120^3 cloud only decides whether the workspace looks empty (facts §7.1
+            # step b); it is fused while the server works on the request, whose answer is
+            # dropped when the cloud is empty, so the outcome is the same as in sequence.
+            cloud = self._cloud_pool.submit(self.cloud_points, depth)
+            t0 = time.perf_counter()
+            resp, latency_ms = self.detect(model, volume, detect_seed(seed, round_id, step),
+                                           retries)
+            phases["detect"] += time.perf_counter() - t0
+            cloud_points, cloud_s = cloud.result()
+            phases["cloud"] += cloud_s
+            if cloud_points == 0:
+                end = "empty_cloud"
+                break
+            requests.append({"step": step, "latency_ms": latency_ms,
+                             "server_ms": resp.timing_ms.get("total"),
+                             "num_grasps": len(resp.grasps), "model_version": resp.model.version,
+                             "model_digest": resp.model.digest})
+            if not resp.grasps:
+                if snap:
+                    snapshots[f"{seed}-{round_id}-{step}.npz"] = self._snapshot(
+                        seed, round_id, step, rgb, resp, "no grasp returned")
+                end = "no_detection"
+                break
+            g = resp.grasps[0]
+            pose = Transform.from_pose(g.position, g.orientation)
+            t0 = time.perf_counter()
+            outcome = self.gripper.execute(pose, remove=True, allow_contact=True)
+            phases["execute"] += time.perf_counter() - t0
+            success = bool(outcome.success)
+            successes += int(success)
+            rule.record(success)
+            steps.append({
+                "step": step,
+                "position": [float(v) for v in g.position],
+                "orientation": [float(v) for v in g.orientation],
+                "width": None if g.width is None else float(g.width),
+                "quality": float(g.quality),
+                "center": [int(v) for v in g.center],
+                "sample": int(g.sample),
+                "success": success,
+                "outcome": outcome.reason.name.lower(),
+                "measured_width": float(outcome.width),
+                "num_grasps": len(resp.grasps),
+                "model_name": resp.model.name,
+                "model_version": int(resp.model.version),
+                "model_digest": resp.model.digest,
+                "latency_ms": latency_ms,
+                "server_timing_ms": dict(resp.timing_ms),
+                "integration_s": integration_s,
+                "objects_left": self.world.num_objects,
+            })
+            if snap:
+                snapshots[f"{seed}-{round_id}-{step}.npz"] = self._snapshot(
+                    seed, round_id, step, rgb, resp, outcome.reason.name.lower())
+        return {
+            "model": model.label, "model_name": model.name, "pinned_version": model.version,
+            "seed": seed, "round": round_id, "scene_seed": s_seed,
+            "scene": json.loads(spec.to_json()), "objects": objects,
+            "attempts": len(steps), "successes": successes, "end": end, "steps": steps,
+            "requests": requests, "retries": retries, "seconds": time.perf_counter() - t_start,
+            "phases_s": phases,
+        }, snapshots
+
+    def _snapshot(self, seed: int, round_id: int, step: int, rgb: np.ndarray, resp: Any,
+                  outcome: str) -> bytes:
+        """The render and every returned grasp of one step (npz) for the Fig. 5 picture;
+        grasps of models without a width are drawn fully open."""
+        gs = resp.grasps
+        buf = io.BytesIO()
+        np.savez_compressed(
+            buf, rgb=rgb, K=self.intrinsic.K, extrinsic=self.extrinsic.as_matrix(),
+            positions=np.array([g.position for g in gs], dtype=np.float64).reshape(-1, 3),
+            quats=np.array([g.orientation for g in gs], dtype=np.float64).reshape(-1, 4),
+            widths=np.array([g.width if g.width is not None else MAX_OPENING for g in gs]),
+            qualities=np.array([g.quality for g in gs]), chosen=0 if gs else -1,
+            outcome=np.array(outcome), seed=seed, round=round_id, step=step)
+        return buf.getvalue()
