@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import argparse
 import os
+from collections.abc import Callable
 
-from vgiga.cli import add_command
 from vgiga_proto.request import FIELDS, FieldSpec
 
 
@@ -36,17 +36,19 @@ def _field_arg(p: argparse.ArgumentParser, spec: FieldSpec) -> None:
                        help=help_text)
 
 
-def register(sub: argparse._SubParsersAction) -> None:
-    p = add_command(sub, "detect", handler="vgiga_client.cli:detect", extra=None,
-                    help="ranked grasps for a TSDF file from a running server",
-                    description="Send TSDF (a .npy of a (40, 40, 40) float grid in the wire "
-                    "encoding, or a dataset scene .npz with a 'tsdf' array) to a vgiga "
-                    "server and print the ranked grasps. Unset options take the server's "
-                    "defaults.")
+def register(add: Callable[..., argparse.ArgumentParser]) -> None:
+    """Declare the subcommands through `add` (vgiga_cli.app.add_command)."""
+    p = add("detect", handler="vgiga_client.cli:detect", extra=None,
+            help="ranked grasps for a TSDF file from a running server",
+            description="Send TSDF (a .npy of a (40, 40, 40) float grid in the wire "
+            "encoding, or a dataset scene .npz with a 'tsdf' array) to a vgiga "
+            "server and print the ranked grasps. Unset options take the server's "
+            "defaults.")
     p.add_argument("tsdf", help="TSDF.npy or scene .npz")
     _server_args(p)
     for spec in FIELDS.values():  # one option per request field, as declared
         _field_arg(p, spec)
-    p = add_command(sub, "models", handler="vgiga_client.cli:models", extra=None,
-                    help="list the models and versions a running server serves")
+
+    p = add("models", handler="vgiga_client.cli:models", extra=None,
+            help="list the models and versions a running server serves")
     _server_args(p)
