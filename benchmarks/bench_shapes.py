@@ -6,7 +6,7 @@
 Each `--shape` is a label and `ModelConfig` overrides of `--model`'s defaults (the keys
 `vgiga train --set` takes), e.g. `l16=latent_dim=16` or
 `b4=latent_dim=16,n_blocks=4,latent_block=1`; without any, a built-in list of the
-decoder candidates of docs/results.md is timed. Every shape is a seeded, randomly
+decoder candidates of experiments/README.md is timed. Every shape is a seeded, randomly
 initialised version directory (the cost of a network does not depend on its weights;
 how many grasps survive NMS does, so post-processing of an untrained shape is not the
 trained model's). Round-robin over the reference and the shapes for `--repeats` rounds

@@ -36,6 +36,17 @@ def test_repository_is_shipped_with_a_default() -> None:
 
 
 @pytest.mark.parametrize("version_dir", VERSIONS, ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_every_shipped_version_states_why_it_ships(version_dir: Path) -> None:
+    """A version ships only with a reason on its card (both forms of the card)."""
+    card = json.loads((version_dir / "model_card.json").read_text())
+    reason = card.get("reason_to_ship")
+    assert isinstance(reason, str) and len(reason.split()) >= 10, (
+        f"{version_dir}/model_card.json has no reason_to_ship")
+    md = (version_dir / "model_card.md").read_text()
+    assert f"## Why it ships\n\n{reason}\n" in md, f"{version_dir}/model_card.md lacks the reason"
+
+
+@pytest.mark.parametrize("version_dir", VERSIONS, ids=lambda p: f"{p.parent.name}/{p.name}")
 def test_shipped_version_loads_verifies_and_detects(version_dir: Path) -> None:
     from vgiga.checkpoint import load_model_version
     from vgiga.grasps import DetectParams, TsdfVolume

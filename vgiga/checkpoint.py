@@ -141,6 +141,8 @@ def render_card_md(card: dict[str, Any]) -> str:
               f"- predicts width: {card.get('predicts_width')}",
               f"- stochastic: {card.get('stochastic')}",
               f"- code version: {card.get('code_version')}", ""]
+    if card.get("reason_to_ship"):  # why this version is in the shipped repository
+        lines += ["## Why it ships", "", str(card["reason_to_ship"]), ""]
     if card.get("departures_from_paper"):
         lines += ["## Departures from the paper / GIGA", ""]
         lines += [f"- {d}" for d in card["departures_from_paper"]] + [""]

@@ -87,7 +87,7 @@ def shape_departures(cfg: ModelConfig) -> list[str]:
     if cfg.unet_start_filters != base.unet_start_filters:
         out.append(f"U-Net start filters {cfg.unet_start_filters} (GIGA: "
                    f"{base.unet_start_filters}): a narrower encoder, for the CPU latency "
-                   "target (docs/model_core.md, 'Fast shapes').")
+                   "target (docs/model_core.md, 'Speed').")
     if cfg.n_blocks != base.n_blocks:
         out.append(f"Decoders of {cfg.n_blocks} residual blocks (GIGA: {base.n_blocks}).")
     if cfg.latent_dim != base.latent_dim:

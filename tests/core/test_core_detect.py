@@ -39,11 +39,11 @@ def versions(tmp_path_factory):
     """Random checkpoints with decoders perturbed so that every layer (and z) matters."""
     root = tmp_path_factory.mktemp("models")
     out = {}
-    # "vgiga-cvae-fast": the shapes of models/vgiga-cvae-fast/1 (z enters the last block)
+    # "vgiga-cvae-narrow": the shapes of experiments/fast-plain.toml (z enters the last block)
     fast = {"unet_start_filters": 16, "latent_dim": 16, "n_blocks": 3, "latent_block": 2}
     for key_name, name, shapes in (("giga", "giga", {}), ("vgiga", "vgiga", {}),
                                    ("vgiga-cvae", "vgiga-cvae", {}),
-                                   ("vgiga-cvae-fast", "vgiga-cvae", fast)):
+                                   ("vgiga-cvae-narrow", "vgiga-cvae", fast)):
         path = save_random_checkpoint(root / key_name / "1", name, seed=7, **shapes)
         m = load_model_version(path)
         g = torch.Generator().manual_seed(3)
@@ -320,7 +320,7 @@ def test_a_grid_with_no_grasp_centre_gives_no_grasps(versions, name, factored):
     assert batch[1].grasps
 
 
-@pytest.mark.parametrize("name", ["giga", "vgiga-cvae", "vgiga-cvae-fast"])
+@pytest.mark.parametrize("name", ["giga", "vgiga-cvae", "vgiga-cvae-narrow"])
 def test_fast_detect_equals_the_straightforward_detector(versions, name):
     m = versions[name]
     slow = Detector(m.model, m.detector.cfg, factored=False)

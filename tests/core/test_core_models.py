@@ -25,7 +25,7 @@ from vgiga.networks import sample_planes
 from vgiga.rotations import flip_z, rotation_loss, symmetric_rotation_features
 from vgiga.synthetic import demo_tsdf
 
-# the shapes of the fast vgiga-cvae (models/vgiga-cvae-fast/1): a narrower U-Net, 16-d latent,
+# narrow vgiga-cvae shapes (experiments/fast-plain.toml): a narrower U-Net, 16-d latent,
 # 3 decoder blocks with z entering before the last
 FAST = {"unet_start_filters": 16, "latent_dim": 16, "n_blocks": 3, "latent_block": 2}
 
