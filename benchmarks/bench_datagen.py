@@ -1,4 +1,4 @@
-"""Data-generation speed and memory (issue 3, item 7). A benchmark, not a test: it prints.
+"""Data-generation speed and memory. A benchmark, not a test: it prints.
 
 Runs `vgiga generate` (the real runner, spawned workers, real PyBullet and Open3D) into a
 temporary folder, once with 1 worker and once with 2, and prints:

@@ -20,7 +20,7 @@ the latent noise and the post-processing).
 Without --model a seeded, randomly initialised vgiga checkpoint is used (the cost of a
 network does not depend on its weights; the number of grasps that survive NMS does, so
 pass a trained model for the post-processing figure). Without --tsdf the built-in
-two-box scene (`vgiga.synthetic.demo_tsdf`) is used. The target (issue 4): n = 10 p50
+two-box scene (`vgiga.synthetic.demo_tsdf`) is used. The target: n = 10 p50
 <= 60 ms on the 2-core development machine. Timings on a shared machine are noisy: the
 run interleaves the fast and the straightforward path so background load hits both.
 """

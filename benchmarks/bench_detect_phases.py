@@ -11,7 +11,7 @@ run's figures to the JSON-lines `--log` (an interrupted run loses nothing: rerun
 same log and it carries on counting), and prints one line per run and a summary over the
 runs in the log of the same model version, thread count and CPU (other runs in a shared
 log are left out of it, and the summary says how many): the median and range of the
-factored path's p50, how many runs meet `--target-ms` (issue 4: n = 10 p50 <= 60 ms),
+factored path's p50, how many runs meet `--target-ms` (the target: n = 10 p50 <= 60 ms),
 and the factored / straightforward ratio (both measured interleaved in each run, so the
 ratio is the phase-independent figure). Given several `--model`s, each cycle runs each of
 them, one after the other, and the end adds every model's p50 over the first model's in

@@ -1,4 +1,4 @@
-"""Clutter-removal evaluation speed (issue 6): rounds per minute with 1 and 2 workers,
+"""Clutter-removal evaluation speed: rounds per minute with 1 and 2 workers,
 and where a round's time goes (simulator vs inference). A benchmark, not a test: it prints.
 
 Starts a real `vgiga serve` on loopback (over --models, or over a temporary repository

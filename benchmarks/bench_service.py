@@ -3,7 +3,7 @@ and gRPC against the in-process pipeline, with 1 and 8 concurrent clients.
 
     python benchmarks/bench_service.py [--models DIR] [--requests 40] [--seconds 20]
 
-Targets (issue 5): REST binary and gRPC p50 with one client <= 1.10 x the in-process p50;
+Targets: REST binary and gRPC p50 with one client <= 1.10 x the in-process p50;
 throughput with 8 clients >= 0.9 x the best in-process throughput (sequential or batched),
 with no failed request. The server runs as a real `vgiga serve` subprocess on loopback;
 the clients run in this process. One-client latencies are sampled interleaved (in-process,

@@ -1,6 +1,6 @@
 """`vgiga calibrate`: Platt scaling of a model's grasp quality on its validation split.
 
-Detect drops centres whose score (the best sample quality at the centre, facts §6.2 with
+Detect drops centres whose score (the best sample quality at the centre, docs/model_core.md with
 n samples) is below `min_quality`, so `min_quality` only means the same thing for every
 model if each model's score is a calibrated success probability. `giga` and `vgiga` learn
 the centre's label directly; `vgiga-cvae`'s quality is the outcome of one sampled yaw, so

@@ -1,4 +1,4 @@
-"""Checkpoints and the model-repository layout (DESIGN.md, 'Model repository').
+"""Checkpoints and the model-repository layout (docs/model_core.md, 'Checkpoint format').
 
 A model version directory `models/<name>/<version>/` holds:
 
@@ -304,7 +304,7 @@ def load_model_version(path: Path) -> ModelVersion:
         raise CheckpointError(f"{path / CONFIG}: not valid JSON ({exc})") from exc
     except (ConfigError, UnknownModelError) as exc:
         raise CheckpointError(f"{path / CONFIG}: {exc}") from exc
-    # The card is part of a version (DESIGN: weights + config + card) and carries the
+    # The card is part of a version (weights + config + card) and carries the
     # weights' digest: without it a damaged weights file would load unchecked.
     if not (path / CARD_JSON).is_file():
         raise CheckpointError(f"{path}: missing {CARD_JSON} (the model card, with the sha256 "

@@ -108,8 +108,8 @@ def json_ready(value: Any) -> Any:
 class ModelConfig:
     """Shapes and loss weights of one registered model (see `vgiga.models`).
 
-    The encoder is GIGA's tri-plane ConvONet (facts §4.3-4.4); decoders are ConvONet
-    local decoders (facts §4.6). Fields a model does not use keep their defaults and are
+    The encoder is GIGA's tri-plane ConvONet (docs/model_core.md, 'Networks'); decoders are ConvONet
+    local decoders (the same section). Fields a model does not use keep their defaults and are
     ignored by it (e.g. `latent_dim` for `giga`).
     """
 
@@ -126,7 +126,7 @@ class ModelConfig:
     latent_block: int = 0
     kl_weight: float = 0.1  # w in the paper's loss
     train_samples: int = 10  # n latent samples per centre during training (paper: 10)
-    width_weight: float = 0.01  # weight of the squared width error in voxel units (facts §5.2)
+    width_weight: float = 0.01  # weight of the squared width error in voxel units (GIGA's loss)
     occ_weight: float = 1.0
     predict_width: bool = True
     prior: typing.Literal["standard", "learned"] = "learned"  # vgiga-cvae only
@@ -152,7 +152,7 @@ class ModelConfig:
 
 @dataclass(frozen=True)
 class InferenceConfig:
-    """Post-processing of detect (facts §6.2), stored with each checkpoint as defaults.
+    """Post-processing of detect (docs/model_core.md), stored with each checkpoint as defaults.
 
     Voxel counts are in grid voxels; widths in metres at the training voxel size
     (0.0075 m), i.e. the network's width in units of the 40-voxel grid edge times 0.30.
@@ -192,7 +192,7 @@ class InferenceConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """One training run (`vgiga train`). Defaults from facts §5.3."""
+    """One training run (`vgiga train`). Defaults: GIGA's (docs/model_core.md, 'Training')."""
 
     dataset: str = ""
     model: ModelConfig = field(default_factory=ModelConfig)

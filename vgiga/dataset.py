@@ -9,7 +9,7 @@ samples of the scene drawn without replacement.
 Randomness is a function of (seed, epoch, item) only, so an epoch is the same whatever
 the number of workers and a resumed run repeats exactly.
 
-Augmentation (optional, facts §5.4 done right): a turn by k * 90 degrees about the
+Augmentation (optional, VGN's, see docs/model_core.md): a turn by k * 90 degrees about the
 vertical axis through the workspace centre and an integer shift of whole voxels along z,
 applied to the TSDF by index permutation (exact, no resampling) and to every position
 and orientation in metres by the same rigid transform.

@@ -1,10 +1,10 @@
 """The detect pipeline the service calls: TSDF -> ranked grasps in the caller's frame.
 
 Per request: the encoder runs once (on the stacked batch for `detect_batch`); grasp
-centres are the voxel centres of the near-surface band (facts §6.2: 'outside' voxels
+centres are the voxel centres of the near-surface band (GIGA's detector: 'outside' voxels
 dilated, never into 'inside', minus the border); every centre's features are read from
 the planes once, its latent-independent decoder terms computed once, and its n latent
-samples decoded as one batched matmul. Post-processing (numpy, facts §6.2 adapted to n
+samples decoded as one batched matmul. Post-processing (numpy, GIGA's constants adapted to n
 samples per centre):
 
 1. a sample's quality is zeroed where its predicted width is out of range;
@@ -194,7 +194,7 @@ def overlap_noise(normals_per_scene: float) -> bool:
 
 
 def centre_mask(values: np.ndarray, cfg: InferenceConfig) -> np.ndarray:
-    """Boolean (R, R, R) mask of the grasp centres considered (facts §6.2 steps 2 and 4)."""
+    """Boolean (R, R, R) mask of the grasp centres considered (docs/model_core.md)."""
     th = cfg.tsdf_mask_threshold
     outside = values > th
     inside = (values > 1e-3) & (values < th)

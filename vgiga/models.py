@@ -68,19 +68,19 @@ MODELS: dict[str, type[GraspModel]] = {}
 # Model-card text shared by every model (the encoder and the frame convention).
 ENCODER_NOTES = (
     "Encoder: conv_in 3x3x3 (1 -> 32, ReLU), a mean over the collapsed axis per plane "
-    "(xz, xy, yz; equal to GIGA's scatter-mean for a 40^3 grid) and the 2D U-Net of facts "
-    "§4.4. One U-Net serves all three planes by default (shared_unet = true), as in GIGA's "
+    "(xz, xy, yz; equal to GIGA's scatter-mean for a 40^3 grid) and GIGA's 2D U-Net. One "
+    "U-Net serves all three planes by default (shared_unet = true), as in GIGA's "
     "code, which produced its published numbers; the paper/project page describe three. "
     "Shared weights also let the three planes run as one batched convolution, which is "
     "what the CPU latency target needs; shared_unet = false builds three.",
     "One voxel convention everywhere (voxel centre (i + 0.5) v; grid_sample with "
     "align_corners = False), for the encoder, training queries and inference queries; "
-    "GIGA mixes three that differ by up to a voxel (facts §4.10).",
+    "GIGA mixes three that differ by up to a voxel (docs/model_core.md).",
 )
 
 
 def shape_departures(cfg: ModelConfig) -> list[str]:
-    """Model-card lines for shapes that differ from GIGA's (facts §4) and the paper's
+    """Model-card lines for shapes that differ from GIGA's (docs/model_core.md) and the paper's
     defaults, which the registered defaults follow."""
     base = ModelConfig()
     out = []
@@ -133,7 +133,7 @@ def occupancy_bce(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
 
 
 def width_sq_error(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """Squared width error in voxel units (facts §5.2), widths in grid-edge units."""
+    """Squared width error in voxel units (GIGA's loss), widths in grid-edge units."""
     return (grid.RESOLUTION * (pred - target)) ** 2
 
 
@@ -150,7 +150,7 @@ def kl_gaussians(mu_q, logvar_q, mu_p, logvar_p) -> torch.Tensor:
 
 
 class GraspModel(nn.Module):
-    """Shared part: the tri-plane encoder and the occupancy decoder (facts §4.2)."""
+    """Shared part: the tri-plane encoder and the occupancy decoder (model_core.md)."""
 
     registry_name: ClassVar[str]
     stochastic: ClassVar[bool]
@@ -262,7 +262,7 @@ def _split_stats(stats: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 @register
 class Giga(GraspModel):
-    """Deterministic GIGA (facts §4.2): quality, rotation, width and occupancy decoders."""
+    """Deterministic GIGA (docs/model_core.md): quality, rotation, width and occupancy decoders."""
 
     registry_name = "giga"
     stochastic = False

@@ -5,7 +5,7 @@ Coordinates: every query point is in the normalised cube of `vgiga_proto.grid`
 `grid_sample(align_corners=False)`, so the query at voxel centre i lands on the centre
 of feature cell i exactly (the one voxel convention, no half-voxel shift).
 Pure PyTorch (the scatter-mean of the original is a mean over the collapsed axis, which
-is the same thing for a 40^3 grid onto 40^2 planes; facts §4.3).
+is the same thing for a 40^3 grid onto 40^2 planes; docs/model_core.md, 'Networks').
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ PLANES: tuple[tuple[str, tuple[int, int]], ...] = (("xz", (0, 2)), ("xy", (0, 1)
 
 
 class UNet2d(nn.Module):
-    """The 2D U-Net of facts §4.4: `depth` levels, start filters doubling per level,
+    """GIGA's 2D U-Net (docs/model_core.md): `depth` levels, start filters doubling per level,
     transposed-conv upsampling, concat skips, final 1x1 conv (in_ch -> out_ch)."""
 
     def __init__(self, in_ch: int, out_ch: int, depth: int, start_filters: int) -> None:
@@ -146,7 +146,7 @@ class ResBlock(nn.Module):
 
 
 class LocalDecoder(nn.Module):
-    """ConvONet local decoder (facts §4.6) with an optional extra input (the latent z).
+    """ConvONet local decoder (docs/model_core.md) with an optional extra input (the latent z).
 
     h = Linear(p); per block i: [h += Linear(z) when i == z_block;] h = ResBlock_i(h +
     Linear_i(c)); out = Linear(relu(h)). `p` is (.., 3) normalised, `c` the (.., 3C) plane

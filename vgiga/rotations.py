@@ -35,7 +35,7 @@ def symmetric_rotation_features(q: torch.Tensor) -> torch.Tensor:
 
 
 def rotation_loss(pred: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
-    """Facts §5.2: min over the two flips k of 1 - |<pred, targets_k>|.
+    """GIGA's rotation loss: min over the two flips k of 1 - |<pred, targets_k>|.
 
     pred (..., 4) unit quaternions, targets (..., 2, 4) = [q, flip_z(q)] -> (...)."""
     dots = (pred.unsqueeze(-2) * targets).sum(-1).abs()

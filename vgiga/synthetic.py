@@ -237,7 +237,7 @@ def write_dataset(out: Path, scenes: int, seed: int = 0, grasps_per_scene: int =
     return out
 
 
-# The evaluation side view of GIGA (facts §2.5): origin (0.15, 0.15, 0.10), r = 0.6 m,
+# The evaluation side view of GIGA (docs/simulation.md): origin (0.15, 0.15, 0.10), r = 0.6 m,
 # theta = pi / 3, phi = -pi / 2.
 SIDE_EYE = np.array([0.15, 0.15 - 0.6 * np.sin(np.pi / 3), 0.10 + 0.6 * np.cos(np.pi / 3)])
 

@@ -1,5 +1,5 @@
 """Pinhole camera, depth rendering with PyBullet's CPU renderer, and the standard views
-(facts §2.1, §2.5, §2.6).
+(docs/simulation.md, 'Cameras and views').
 
 Extrinsics are T_cam_world (`Transform`): camera axes +z forward (viewing direction),
 +x right, +y down. Depth images are metric z-depth in metres, float32 (H, W); pixels
@@ -110,7 +110,7 @@ CIRCLE_ORIGIN = np.array([grid.SIZE / 2, grid.SIZE / 2, 0.0])
 
 
 def eval_side_view() -> Transform:
-    """GIGA's single evaluation side view (facts §2.5): r = 0.6 m, theta = pi/3,
+    """GIGA's single evaluation side view (simulation.md): r = 0.6 m, theta = pi/3,
     phi = -pi/2 around (0.15, 0.15, 0.10); eye at (0.15, -0.37, 0.40)."""
     return camera_on_sphere(SIDE_VIEW_ORIGIN, 2 * grid.SIZE, np.pi / 3, -np.pi / 2)
 
@@ -122,7 +122,7 @@ def eval_circle_views(n: int = 6) -> list[Transform]:
 
 
 def datagen_views(rng: np.random.Generator, n: int = 6) -> list[Transform]:
-    """`n` random data-generation views (facts §2.6): r ~ U(0.48, 0.72) m,
+    """`n` random data-generation views (simulation.md): r ~ U(0.48, 0.72) m,
     theta ~ U(0, pi/4), phi ~ U(0, 2 pi), around (0.15, 0.15, 0)."""
     views = []
     for _ in range(n):
@@ -134,7 +134,7 @@ def datagen_views(rng: np.random.Generator, n: int = 6) -> list[Transform]:
 
 
 def random_side_view(rng: np.random.Generator) -> Transform:
-    """GIGA's randomised side view (`--random`, facts §2.6) with the intended lower
+    """GIGA's randomised side view (`--random`, simulation.md) with the intended lower
     azimuth bound -5 pi / 8: r ~ U(0.48, 0.72), theta ~ U(pi/4, 5 pi/12),
     phi ~ U(-5 pi/8, -3 pi/8)."""
     r = rng.uniform(1.6, 2.4) * grid.SIZE

@@ -1,4 +1,4 @@
-"""Self-supervised grasp labels for one scene (facts §2.6, §3.1-§3.3, §3.6, §3.8), with
+"""Self-supervised grasp labels for one scene (docs/simulation.md, 'Grasp labels'), with
 every yaw of every grasp point kept (multi-label) beside VGN/GIGA's single label.
 
 What a scene record holds and why is `docs/dataset_format.md`; this module makes one
@@ -46,9 +46,9 @@ YAWS = np.arange(YAW_COUNT) * np.pi / YAW_COUNT
 GRASPS_PER_SCENE = 120
 OCC_POINTS = 20_000
 SAMPLING_VIEWS = 6
-OBJECT_COUNT_LAMBDA = 4  # object count = Poisson(4) + 1 (facts §3.1)
-NORMAL_Z_MIN = -0.1  # grasp points on surfaces facing down are skipped (facts §3.2)
-# Palm offset along the normal: 5 mm inside to 5.5 cm outside the surface (facts §3.2).
+OBJECT_COUNT_LAMBDA = 4  # object count = Poisson(4) + 1 (docs/simulation.md)
+NORMAL_Z_MIN = -0.1  # grasp points on surfaces facing down are skipped (docs/simulation.md)
+# Palm offset along the normal: 5 mm inside to 5.5 cm outside the surface (docs/simulation.md).
 DEPTH_RANGE = (-0.1 * grid.FINGER_DEPTH, 1.1 * grid.FINGER_DEPTH)
 # A scene whose cropped cloud is empty (everything fell off), or that drew an object
 # whose mesh cannot be labelled (pybullet_data's random_urdfs/168 has NaN vertices), is
@@ -108,7 +108,7 @@ class SceneSeeds:
     world_seed: int  # seeds World.rng, which the scene recipe draws from
     count: np.random.Generator  # object count
     views: np.random.Generator  # grasp-sampling camera poses
-    noise: np.random.Generator  # depth noise of the stored side view (facts §3.6)
+    noise: np.random.Generator  # depth noise of the stored side view (docs/simulation.md)
     grasps: np.random.Generator  # grasp point sampling
     occupancy: np.random.Generator  # occupancy sample points
 
@@ -124,7 +124,7 @@ class SceneSeeds:
 def grasp_base_rotation(normal: np.ndarray) -> Rotation:
     """Base grasp rotation at a surface point with outward unit `normal` (world): z axis =
     -normal (approach into the surface), x from world x (world y when z is parallel to
-    it), y = z cross x; axes normalised explicitly (facts §3.2, §10.7)."""
+    it), y = z cross x; axes normalised explicitly (docs/simulation.md, 'Grasp labels')."""
     z = -np.asarray(normal, dtype=np.float64)
     z = z / np.linalg.norm(z)
     ref = np.array([1.0, 0.0, 0.0])
@@ -138,7 +138,7 @@ def grasp_base_rotation(normal: np.ndarray) -> Rotation:
 
 def sampling_cloud(world: World, rng: np.random.Generator, views: int = SAMPLING_VIEWS
                    ) -> tuple[tsdf.PointCloud, list[Transform]]:
-    """The grasp-sampling point cloud of the scene in `world` (facts §2.4, §2.6): `views`
+    """The grasp-sampling point cloud of the scene in `world` (simulation.md): `views`
     random data-generation cameras (noise-free) fused into a 120^3 TSDF, its zero-crossing
     points with outward normals, cropped to the valid volume. Returns (cloud, the cameras'
     T_cam_world). The hand must be out of view (a `PreparedScene` parks it)."""
@@ -149,7 +149,7 @@ def sampling_cloud(world: World, rng: np.random.Generator, views: int = SAMPLING
 
 def sample_grasp_points(cloud: tsdf.PointCloud, rng: np.random.Generator, n: int
                         ) -> tuple[np.ndarray, np.ndarray]:
-    """Draw `n` grasp points from a cloud with outward normals (facts §3.2).
+    """Draw `n` grasp points from a cloud with outward normals (docs/simulation.md, 'Grasp labels').
 
     Each: a uniformly chosen point whose normal has z > -0.1, moved by a depth
     ~ U(-0.005, 0.055) m along its normal. Returns (positions (n, 3) m, base quaternions
@@ -239,7 +239,7 @@ def label_grasp_point(scene: PreparedScene, position: np.ndarray,
                       base_rotation: Rotation | np.ndarray, yaws: np.ndarray = YAWS
                       ) -> YawSweep:
     """Try every yaw at one grasp point, each from the scene's snapshot, as data
-    generation does (remove=False, allow_contact=False; facts §3.3).
+    generation does (remove=False, allow_contact=False; docs/simulation.md).
 
     position: TCP (m, world); base_rotation: Rotation or quaternion (x, y, z, w) at yaw 0.
     """

@@ -1,11 +1,11 @@
-"""`vgiga balance`: GIGA's cleaning and balancing (facts §3.5) as selections, never as
+"""`vgiga balance`: GIGA's cleaning and balancing (docs/simulation.md) as selections, never as
 deletions: the scene files stay whole, and `DATASET/splits/clean.json` and
 `DATASET/splits/balanced.json` list the (scene_id, grasp index) pairs that training may
 select (`docs/dataset_format.md`).
 
 - clean: grasp points whose centre has x, y and z in [0.02, 0.28] m (world frame);
 - balanced: every clean point of the rarer single label and an equal number of the
-  other, drawn without replacement by a seeded RNG (GIGA's is unseeded, facts §10.15;
+  other, drawn without replacement by a seeded RNG (GIGA's is unseeded, simulation.md;
   GIGA assumes negatives outnumber positives, here whichever label is rarer is kept).
 """
 

@@ -1,15 +1,15 @@
-"""The clutter-removal benchmark (facts §7), run against a grasp server through the client.
+"""The clutter-removal benchmark (docs/simulation.md), run against a server through the client.
 
 Protocol, per (model, seed, round): reset the world with a pile or packed scene of 5
 objects drawn from a seed derived from (seed, round), so that every model sees the same
 scenes; then, while objects remain and fewer than 2 attempts in a row have failed:
-render the single side view (facts §2.5) with the depth-noise model (its RNG seeded from
+render the single side view (simulation.md) with the depth-noise model (its RNG seeded from
 (seed, round)), fuse the 40^3 TSDF (the request) and the 120^3 cropped cloud (the
 "empty" check), ask the server for grasps (quality >= 0.9 by default, GIGA's qual_th),
 execute the top-ranked one with remove=True and allow_contact=True; a round also ends
 when the cloud is empty or no grasp comes back. GSR = successes / attempts and
 DR = successes / objects present at the start of each round, pooled over the rounds of
-one seed; mean ± population std over seeds (facts §7.2).
+one seed; mean ± population std over seeds (docs/simulation.md, 'Clutter-removal benchmark').
 
 Rounds run in this process (one worker), in spawned worker processes (`--workers W`) or
 on Ray actors (`--ray ADDRESS`), each worker with its own World and client; results come
@@ -129,7 +129,7 @@ class EvalConfig(RunSettings):
     scene kind's test set. A run stops after `max_failed_rounds` rounds in a row could
     not reach the server."""
 
-    # GIGA's paper command runs with --force --best (facts §7.3): the best grasp of quality
+    # GIGA's paper command runs with --force --best (docs/simulation.md): the best grasp of quality
     # >= 0.9, or, when there is none, the best one >= 0.5. Both pick the top-ranked grasp
     # if its quality is >= 0.5, so asking the server for min_quality 0.5 and executing
     # the first grasp is the same protocol.
@@ -394,8 +394,8 @@ class RoundRunner:
             t0 = time.perf_counter()
             volume, depth, integration_s, rgb = self.observe(rng, rgb=snap)
             phases["observe"] += time.perf_counter() - t0
-            # The 120^3 cloud only decides whether the workspace looks empty (facts §7.1
-            # step b); it is fused while the server works on the request, whose answer is
+            # The 120^3 cloud only decides whether the workspace looks empty (simulation.md,
+            # benchmark); it is fused while the server works on the request, whose answer is
             # dropped when the cloud is empty, so the outcome is the same as in sequence.
             cloud = self._cloud_pool.submit(self.cloud_points, depth)
             t0 = time.perf_counter()

@@ -1,5 +1,5 @@
 """A free-floating parallel-jaw hand (the Franka hand meshes of pybullet_data) and grasp
-execution as VGN/GIGA do it (facts §1.3, §1.4), made cheap without changing labels.
+execution as VGN/GIGA do it (docs/simulation.md), made cheap without changing labels.
 
 Grasp frame (`vgiga_proto.grid`): origin at the tool centre point (TCP) between the
 finger roots, +z the approach direction, fingers at y = +-width/2 closing along y,
@@ -221,7 +221,7 @@ class Gripper:
     # -- execution --------------------------------------------------------------------
     def execute(self, T_world_tcp: Transform, *, remove: bool = False,
                 allow_contact: bool = False) -> GraspOutcome:
-        """Execute a grasp at `T_world_tcp` (facts §1.4) and return its outcome.
+        """Execute a grasp at `T_world_tcp` (docs/simulation.md) and return its outcome.
 
         Pre-grasp 5 cm back along the grasp z; approach in 2 mm increments, stopping at
         the first contact (a failure unless `allow_contact`, as in evaluation); close;
@@ -259,7 +259,7 @@ class Gripper:
         outcome = self._close_and_lift_physics(start, retreat)
         if not remove:
             return outcome
-        # As in evaluation (facts §1.4 steps 8-9): a held object is deleted, and the scene
+        # As in evaluation (simulation.md, step 6): a held object is deleted, and the scene
         # settles after every physical trial, successful or not.
         if outcome.success:
             self.world.remove_object(outcome.grasped_body)
@@ -294,7 +294,7 @@ class Gripper:
 
     def _held_object(self) -> int | None:
         # The object with the most contact points, not the first contact's body, which
-        # may be the table or a neighbour (facts §10.8).
+        # may be the table or a neighbour (docs/simulation.md, 'Grasp execution').
         counts: dict[int, int] = {}
         for contact in self.contacts():
             other = contact[2]
@@ -305,7 +305,7 @@ class Gripper:
 
 def _linear_path(start: Transform, end: Transform) -> list[Transform]:
     """Poses every 2 mm from `start` (excluded) to `end` (included), orientation of
-    `start`; at least one pose, so short moves still reach `end` (facts §10.17)."""
+    `start`; at least one pose, so short moves still reach `end` (docs/simulation.md)."""
     delta = end.translation - start.translation
     n = max(1, int(np.ceil(np.linalg.norm(delta) / MOTION_INCREMENT - 1e-9)))
     return [Transform(start.rotation, start.translation + delta * (i / n))

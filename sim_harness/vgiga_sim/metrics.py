@@ -1,4 +1,4 @@
-"""Benchmark arithmetic: clutter-removal rates (facts §7.2) and grasp-set diversity metrics.
+"""Benchmark arithmetic: clutter-removal rates (docs/simulation.md) and grasp-set diversity metrics.
 
 Pure numpy/scipy, no simulator: every function here is checked on hand-made cases.
 
@@ -51,7 +51,7 @@ def grasp_success_rate(tallies: Iterable[RoundTally]) -> float:
     """GSR in percent: successful grasps / grasp attempts, pooled over the rounds.
 
     With no attempt at all (every round ended before its first grasp) GSR is 0, not a
-    division by zero (facts §10.11)."""
+    division by zero (docs/simulation.md, 'Clutter-removal benchmark')."""
     ts = list(tallies)
     attempts = sum(t.attempts for t in ts)
     if attempts == 0:
@@ -99,7 +99,7 @@ def seed_summary(per_seed: dict[int, list[RoundTally]]) -> dict[str, object]:
 
 
 class ConsecutiveFailures:
-    """The round-ending rule of facts §7.1: stop after `limit` failed attempts in a row."""
+    """The round-ending rule of docs/simulation.md: stop after `limit` failed attempts in a row."""
 
     def __init__(self, limit: int = 2) -> None:
         if limit < 1:

@@ -1,4 +1,4 @@
-"""Depth-image noise models of GIGA (facts §3.7): `dex`, `trans`, `norm`, or `none`.
+"""Depth-image noise models of GIGA (docs/simulation.md): `dex`, `trans`, `norm`, or `none`.
 
 All act on metric depth images (H, W) float32 in metres and draw from the numpy
 Generator they are given (not the global RNG), so a seed reproduces the noise.

@@ -34,7 +34,7 @@ from vgiga_sim.transform import Transform
 
 OBJECT_MASS = 0.1  # kg, as the random_urdfs objects
 LATERAL_FRICTION = 1.0
-RANDOM_URDFS_SCALE = 0.0075  # half the URDFs' own 0.015 (facts §11)
+RANDOM_URDFS_SCALE = 0.0075  # half the URDFs' own 0.015 (docs/simulation.md, 'Objects')
 RANDOM_URDFS_TEST_START = 900
 PRIMITIVES_VERSION = 1
 

@@ -1,4 +1,4 @@
-"""Occupancy labels from object meshes (facts §3.8), without compiled extensions.
+"""Occupancy labels from object meshes (docs/simulation.md), without compiled extensions.
 
 Inside test: a point is occupied when it lies inside the **convex hull of any part of any
 object mesh**. That is exactly the collision geometry PyBullet simulates for a mesh

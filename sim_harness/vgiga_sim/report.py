@@ -7,7 +7,7 @@ npz files), so a report can be rebuilt at any time with `vgiga evaluate --report
 Frames and units: grasp poses in the world frame of `vgiga_proto.grid` (metres,
 quaternions (x, y, z, w), grasp frame +z approach, fingers along y); a camera is given by
 its 3x3 pinhole intrinsic K (pixels) and its extrinsic T_cam_world (4x4, camera +z
-forward, +x right, +y down, facts §2.1).
+forward, +x right, +y down, docs/simulation.md).
 """
 
 from __future__ import annotations

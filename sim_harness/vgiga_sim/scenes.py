@@ -1,5 +1,5 @@
 """Clutter scenes as data: `SceneSpec` (JSON) and the scene-kind registry (`pile`,
-`packed`; facts §1.5-§1.7).
+`packed`; docs/simulation.md, 'Scenes').
 
 A generator drops or places objects with physics and returns the spec of the settled
 result: each object's model source, scale and final link-frame pose in the world frame
@@ -55,7 +55,7 @@ class SceneObject:
 @dataclass(frozen=True)
 class SceneSpec:
     """Everything needed to rebuild a scene. `requested` is the object count asked for;
-    `objects` are those left after settling (piles may lose some, facts §1.5)."""
+    `objects` are those left after settling (piles may lose some, docs/simulation.md)."""
 
     kind: str
     object_set: str
@@ -183,7 +183,7 @@ def _pick(world: World, objects: ObjectSet) -> ObjectModel:
     return objects.models[int(world.rng.integers(len(objects)))]
 
 
-# Pile (facts §1.5): a tray keeps the drops together, then goes away.
+# Pile (docs/simulation.md, 'Scenes'): a tray keeps the drops together, then goes away.
 TRAY_INNER = (0.02, 0.28)  # m, x and y range inside the walls
 TRAY_WALL_HEIGHT = 0.06  # m above the table
 TRAY_WALL_THICKNESS = 0.01  # m
@@ -224,7 +224,7 @@ def populate_pile(world: World, objects: ObjectSet, count: int) -> None:
     world.remove_and_wait()
 
 
-# Packed (facts §1.6): upright placement with rejection of overlaps.
+# Packed (docs/simulation.md, 'Scenes'): upright placement with rejection of overlaps.
 PACKED_ATTEMPTS = 12
 PACKED_XY = (0.08, 0.22)
 PACKED_SCALE = (0.7, 0.9)

@@ -2,7 +2,7 @@
 
 A `Transform` T_a_b maps coordinates in frame b to frame a: p_a = T_a_b * p_b. Rotations
 are unit quaternions in (x, y, z, w) order, as PyBullet and scipy use them; the 7-vector
-serialisation is [qx, qy, qz, qw, tx, ty, tz] (facts, global conventions).
+serialisation is [qx, qy, qz, qw, tx, ty, tz] (docs/simulation.md, 'Frames and units').
 """
 
 from __future__ import annotations
@@ -77,7 +77,7 @@ class Transform:
 def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> Transform:
     """Camera extrinsic T_cam_world of a camera at `eye` looking at `target`.
 
-    Camera axes as in the facts: +z forward (viewing direction), +x right, +y down.
+    Camera axes as in docs/simulation.md: +z forward (viewing direction), +x right, +y down.
     """
     eye = np.asarray(eye, dtype=np.float64)
     forward = np.asarray(target, dtype=np.float64) - eye

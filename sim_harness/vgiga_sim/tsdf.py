@@ -1,4 +1,4 @@
-"""TSDF fusion with Open3D (facts §2.2-§2.4): the 40^3 network input in the wire
+"""TSDF fusion with Open3D (docs/simulation.md): the 40^3 network input in the wire
 encoding, and the zero-crossing point cloud (with normals) of a 120^3 volume.
 
 This is the only module that imports Open3D. The volume covers the workspace cube

@@ -1,5 +1,5 @@
 """The physics world: one PyBullet client per `World`, the table, object bookkeeping,
-settling and save/restore (facts §1.1, §1.2, §1.7).
+settling and save/restore (docs/simulation.md, 'Physics world').
 
 Frames and units: `vgiga_proto.grid` (metres, world = task frame, workspace [0, 0.3]^3,
 table top at z = 0.05). Every `World` owns its own DIRECT client, so several can live in
@@ -34,7 +34,7 @@ class ObjectInstance:
 
     `T_link_com` is the body's inertial (centre-of-mass) frame in its link frame: PyBullet
     reports and resets the base pose at the centre of mass, while scene specs and mesh
-    poses use the link frame (facts §11). `T_link_mesh` places the mesh file in the link
+    poses use the link frame (simulation.md). `T_link_mesh` places the mesh file in the link
     frame (URDF visual origin; identity for bare meshes).
     """
 
@@ -134,7 +134,7 @@ class World:
     def wait_for_objects_to_rest(self, timeout: float = 2.0, tol: float = REST_TOLERANCE
                                  ) -> bool:
         """Step in blocks of 0.25 s until every object's ||(v, w)|| <= tol or `timeout`
-        seconds of simulated time have passed (facts §1.7). Returns True if at rest."""
+        seconds of simulated time have passed (simulation.md). Returns True if at rest."""
         deadline = self.sim_time + timeout
         while True:
             self.step(REST_BLOCK_STEPS)
@@ -184,7 +184,7 @@ class World:
         del self.objects[body]
 
     def remove_objects_outside_workspace(self) -> list[int]:
-        """Delete every object whose base position leaves the cube [0, 0.3]^3 (facts §1.7);
+        """Delete every object whose base position leaves the cube [0, 0.3]^3 (simulation.md);
         returns the removed body ids."""
         removed = []
         for body in list(self.objects):

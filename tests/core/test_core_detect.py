@@ -392,7 +392,7 @@ def test_allocator_tuning_is_on_by_default_and_can_be_turned_off():
 
 @pytest.mark.parametrize("dilation", [0, 1, 2, 3])
 def test_band_mask_equals_scipys_masked_dilation(dilation):
-    """The band of facts §6.2 ('outside' dilated, never into 'inside') as scipy computes
+    """The band of docs/model_core.md ('outside' dilated, never into 'inside') as scipy computes
     it, on the demo scene and on random volumes."""
     from scipy import ndimage
 

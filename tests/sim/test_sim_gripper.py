@@ -50,7 +50,7 @@ def box_world():
 
 def test_sim_tcp_is_finger_depth_behind_the_fingertips() -> None:
     """The TCP comes from the link geometry: joints at 0.0584 m, fingertips 0.0538 m
-    further (pybullet_data's Franka finger), TCP = tips - finger depth (facts §11).
+    further (pybullet_data's Franka finger), TCP = tips - finger depth (simulation.md).
     Contacts start ~1.5 mm early (Bullet's convex margin and contact threshold), so the
     probes sit 3 mm away or 1 mm inside."""
     assert abs(TCP_Z - (0.0584 + 0.0538 - FINGER_DEPTH)) < 2e-4
