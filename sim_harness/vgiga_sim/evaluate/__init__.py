@@ -1,15 +1,15 @@
-"""The clutter-removal benchmark (facts §7), run against a grasp server through the client.
+"""The clutter-removal benchmark (docs/simulation.md), run against a grasp server through the client.
 
 Protocol, per (model, seed, round): reset the world with a pile or packed scene of 5
 objects drawn from a seed derived from (seed, round), so that every model sees the same
 scenes; then, while objects remain and fewer than 2 attempts in a row have failed:
-render the single side view (facts §2.5) with the depth-noise model (its RNG seeded from
+render the single side view (docs/simulation.md, 'Cameras and views') with the depth-noise model (its RNG seeded from
 (seed, round)), fuse the 40^3 TSDF (the request) and the 120^3 cropped cloud (the
 "empty" check), ask the server for grasps (quality >= 0.9 by default, GIGA's qual_th),
 execute the top-ranked one with remove=True and allow_contact=True; a round also ends
 when the cloud is empty or no grasp comes back. GSR = successes / attempts and
 DR = successes / objects present at the start of each round, pooled over the rounds of
-one seed; mean ± population std over seeds (facts §7.2).
+one seed; mean ± population std over seeds (docs/simulation.md, 'Clutter-removal benchmark').
 
 Rounds run in this process (one worker), in spawned worker processes (`--workers W`) or
 on Ray actors (`--ray ADDRESS`), each worker with its own World and client; results come

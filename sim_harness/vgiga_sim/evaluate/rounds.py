@@ -127,8 +127,8 @@ class RoundRunner:
             t0 = time.perf_counter()
             volume, depth, integration_s, rgb = self.observe(rng, rgb=snap)
             phases["observe"] += time.perf_counter() - t0
-            # The 120^3 cloud only decides whether the workspace looks empty (facts §7.1
-            # step b); it is fused while the server works on the request, whose answer is
+            # The 120^3 cloud only decides whether the workspace looks empty (docs/simulation.md,
+            # benchmark); it is fused while the server works on the request, whose answer is
             # dropped when the cloud is empty, so the outcome is the same as in sequence.
             cloud = self._cloud_pool.submit(self.cloud_points, depth)
             t0 = time.perf_counter()

@@ -78,7 +78,7 @@ class EvalConfig(RunSettings):
     scene kind's test set. A run stops after `max_failed_rounds` rounds in a row could
     not reach the server."""
 
-    # GIGA's paper command runs with --force --best (facts §7.3): the best grasp of quality
+    # GIGA's paper command runs with --force --best (docs/simulation.md): the best grasp of quality
     # >= 0.9, or, when there is none, the best one >= 0.5. Both pick the top-ranked grasp
     # if its quality is >= 0.5, so asking the server for min_quality 0.5 and executing
     # the first grasp is the same protocol.
