@@ -4,7 +4,8 @@ Protocol, per (model, seed, round): reset the world with a pile or packed scene 
 objects drawn from a seed derived from (seed, round), so that every model sees the same
 scenes; then, while objects remain and fewer than 2 attempts in a row have failed:
 render the single side view (docs/simulation.md, 'Cameras and views') with the depth-noise
-model (its RNG seeded from (seed, round)), fuse the 40^3 TSDF (the request) and the 120^3 cropped cloud (the
+model (its RNG seeded from (seed, round)), fuse the 40^3 TSDF (the request) and the
+120^3 cropped cloud (the
 "empty" check), ask the server for grasps (quality >= 0.9 by default, GIGA's qual_th),
 execute the top-ranked one with remove=True and allow_contact=True; a round also ends
 when the cloud is empty or no grasp comes back. GSR = successes / attempts and
