@@ -95,8 +95,8 @@ def test_no_code_file_points_outside_the_project() -> None:
     ('"""' + "Facts " + "\u00a7" + '5.2: min over the flips."""\n', "a document outside"),
     ('"""As in ' + "DESIGN" + '.md."""\n', "a document outside"),
     ("x = 1  # from " + "../" + "shared/ref\n", "a document outside"),
-    ("# the target of issue 4\n", "issue reference"),
-    ("# fixed in #12\n", "issue reference"),
+    ("# the target of " + "issue" + " 4\n", "issue reference"),
+    ("# fixed in " + "#" + "12\n", "issue reference"),
     ("# the layout up to 9b02df9\n", "commit hash"),
     ('def f():\n    """Trained by e0be2d3."""\n', "commit hash"),
 ])
