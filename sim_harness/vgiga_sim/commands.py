@@ -22,9 +22,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--kind", default="pile", help="scene kind: pile or packed")
     p.add_argument("--objects", default=None,
-                   help="object set name (pile/train, pile/test, packed/train, packed/test, "
-                        "blocks, primitives) or a folder of .urdf/.obj files "
-                        "(default: the kind's test set)")
+                   help="object set: household/test (the default), household/validation, "
+                        "household/train, blocks (the procedural test set of the kind), "
+                        "blocks/train, a registered name (pile/test, household/pile/test, "
+                        "boxes, primitives, ...) or a folder of .urdf/.obj files")
     p.add_argument("--seed", type=int, default=0, help="seed of everything in the scene")
     p.add_argument("--count", type=int, default=5, help="objects requested")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created if missing)")

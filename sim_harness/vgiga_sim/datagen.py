@@ -89,7 +89,7 @@ class GenerateConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.master_seed < 0:
             raise ValueError(f"master seed must be >= 0, got {self.master_seed}")
-        object_set = self.object_set or kind.default_train_set
+        object_set = kind.object_set(self.object_set, kind.default_train_set)
         return GenerateConfig(self.scene_kind, object_set, self.master_seed, self.num_scenes,
                               self.grasps_per_scene, self.noise, self.occ_points,
                               self.sampling_views)

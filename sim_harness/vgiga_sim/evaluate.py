@@ -576,7 +576,7 @@ def check_scenes(cfg: RunSettings) -> str:
     """The object set the scenes draw from (the kind's test set by default); a clear error
     for an unknown scene kind or object set, before any server call."""
     try:
-        object_set = cfg.object_set or get_scene_kind(cfg.scene).default_test_set
+        object_set = get_scene_kind(cfg.scene).object_set(cfg.object_set)
         get_object_set(object_set)
     except KeyError as exc:
         raise EvaluationError(exc.args[0]) from None

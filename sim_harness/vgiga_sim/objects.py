@@ -5,14 +5,22 @@ its own visual mesh, or a single-link `.urdf`) and a base scale that makes it fi
 8 cm gripper. Sources are written as asset references so that scene specs are portable:
 - `pybullet_data:<path>`  a file shipped with pybullet_data,
 - `primitives:<file>`     a procedural box or cylinder mesh (generated once into a cache),
+- `household:<name>/<file>` a household mesh prepared from an installed package
+                          (`vgiga_sim.household`, prepared once into the cache),
 - anything else           a path on this machine (a user's folder).
 
 Built-in sets (`list_object_sets()`): `pile/train`, `pile/test` (pybullet_data
 `random_urdfs`, split by index: 000-899 train, 900-999 test; mesh scale 0.0075 gives a
 median longest extent of ~6 cm), `packed/train`, `packed/test` (boxes and cylinders that
 stand upright: flat bottom, height <= 2.5 x the narrowest footprint side; every 5th
-primitive is test), `blocks` (all boxes), `primitives` (all boxes and cylinders).
+primitive is test), `boxes` (all boxes), `primitives` (all boxes and cylinders), and
+the household sets `household/{pile,packed}/{train,validation,test}` (`household.py`).
+Scene kinds add short names per kind (`blocks`, `household/test`, ...: `scenes.py`).
 Any folder path containing `.urdf` or `.obj` files is also a set.
+
+Mass and friction are properties of the model, so of its set: the procedural sets (the
+"blocks" sets) keep 0.1 kg and friction 1.0 for every object; household models weigh
+density x volume and have their set's friction (docs/objects.md).
 """
 
 from __future__ import annotations
@@ -32,8 +40,8 @@ import pybullet_data
 from vgiga_sim.files import atomic_write
 from vgiga_sim.transform import Transform
 
-OBJECT_MASS = 0.1  # kg, as the random_urdfs objects
-LATERAL_FRICTION = 1.0
+OBJECT_MASS = 0.1  # kg, as the random_urdfs objects: every object of the blocks sets
+LATERAL_FRICTION = 1.0  # of the blocks sets' objects
 RANDOM_URDFS_SCALE = 0.0075  # half the URDFs' own 0.015 (facts §11)
 RANDOM_URDFS_TEST_START = 900
 PRIMITIVES_VERSION = 1
@@ -51,11 +59,26 @@ class ObjectModel:
     source: asset reference of the `.obj` or `.urdf` file (see module docstring).
     base_scale: factor that makes the object gripper-sized; scene generators multiply it
         by their random scale range, and a scene spec stores the product.
+    collision: asset reference of the collision mesh (an `.obj`, one convex hull per
+        `o`/`g` group, e.g. a V-HACD decomposition); None = the hull of `source`.
+    density: kg/m^3 of the collision volume; None = the fixed OBJECT_MASS.
+    volume: m^3 of the collision parts at scale 1 (needed with `density`).
+    friction: lateral (Coulomb) friction coefficient of the body.
     """
 
     name: str
     source: str
     base_scale: float = 1.0
+    collision: str | None = None
+    density: float | None = None
+    volume: float | None = None
+    friction: float = LATERAL_FRICTION
+
+    def mass(self, scale: float) -> float:
+        """kg of a body at `scale`: density x volume x scale^3, or OBJECT_MASS."""
+        if self.density is None or self.volume is None:
+            return OBJECT_MASS
+        return float(self.density * self.volume * scale ** 3)
 
     @property
     def path(self) -> Path:
@@ -66,7 +89,11 @@ class ObjectModel:
         return self.source.lower().endswith(".urdf")
 
     def mesh_file(self) -> Path:
-        """The mesh file that shows this object (the URDF's visual mesh for URDFs)."""
+        """The mesh file whose convex parts are the object's solid geometry (what the
+        occupancy labels use): the collision mesh if the model has one, else the source
+        (the URDF's visual mesh for URDFs)."""
+        if self.collision is not None:
+            return resolve_asset(self.collision)
         return self.path if not self.is_urdf else _urdf_mesh(self.path)[0]
 
     def mesh_scale(self, scale: float) -> np.ndarray:
@@ -88,28 +115,29 @@ class ObjectModel:
                 mesh_origin = _urdf_mesh(path)[2]
                 T_link_mesh = Transform(mesh_origin.rotation, mesh_origin.translation * scale)
             else:
-                body = _create_mesh_body(client, path, float(scale), color)
+                body = _create_mesh_body(client, path, self.mesh_file(), float(scale),
+                                         color, self.mass(scale))
                 T_link_mesh = Transform.identity()
         except pybullet.error as exc:
             raise ObjectLoadError(f"PyBullet cannot load {path}: {exc}") from exc
-        client.changeDynamics(body, -1, lateralFriction=LATERAL_FRICTION)
+        client.changeDynamics(body, -1, lateralFriction=self.friction)
         return body, T_link_mesh
 
 
-def _create_mesh_body(client: object, path: Path, scale: float,
-                      color: tuple[float, float, float, float] | None) -> int:
+def _create_mesh_body(client: object, path: Path, collision: Path, scale: float,
+                      color: tuple[float, float, float, float] | None, mass: float) -> int:
     # The centre of mass goes to the centre of the mesh's bounding box: mesh origins are
     # often off-centre, and a COM at the origin would make objects topple oddly.
     lo, hi = mesh_bounds(path)
     com = ((lo + hi) / 2 * scale).tolist()
-    col = client.createCollisionShape(pybullet.GEOM_MESH, fileName=str(path),
+    col = client.createCollisionShape(pybullet.GEOM_MESH, fileName=str(collision),
                                       meshScale=[scale] * 3)
     vis = client.createVisualShape(pybullet.GEOM_MESH, fileName=str(path),
                                    meshScale=[scale] * 3,
                                    rgbaColor=list(color or (0.7, 0.7, 0.7, 1.0)))
     if col < 0 or vis < 0:
         raise ObjectLoadError(f"PyBullet cannot load mesh {path}")
-    return client.createMultiBody(baseMass=OBJECT_MASS, baseCollisionShapeIndex=col,
+    return client.createMultiBody(baseMass=mass, baseCollisionShapeIndex=col,
                                   baseVisualShapeIndex=vis, baseInertialFramePosition=com)
 
 
@@ -163,7 +191,21 @@ def resolve_asset(ref: str) -> Path:
         return Path(pybullet_data.getDataPath()) / ref.split(":", 1)[1]
     if ref.startswith("primitives:"):
         return primitives_dir() / ref.split(":", 1)[1]
+    if ref.startswith("household:"):
+        from vgiga_sim import household
+
+        return household.asset_path(ref)
     return Path(ref).expanduser()
+
+
+def model_for_source(name: str, source: str) -> ObjectModel:
+    """The model a scene spec's object (name, source) stands for: household sources bring
+    their collision parts, mass and friction back; others are plain meshes or URDFs."""
+    if source.startswith("household:"):
+        from vgiga_sim import household
+
+        return household.model_for_source(source)
+    return ObjectModel(name, source)
 
 
 # -- procedural primitives -----------------------------------------------------------
@@ -319,7 +361,7 @@ register_object_set("packed/train", lambda: ObjectSet(
     "packed/train", _primitives(("box", "cylinder"), "train", upright=True)))
 register_object_set("packed/test", lambda: ObjectSet(
     "packed/test", _primitives(("box", "cylinder"), "test", upright=True)))
-register_object_set("blocks", lambda: ObjectSet("blocks", _primitives(("box",), None)))
+register_object_set("boxes", lambda: ObjectSet("boxes", _primitives(("box",), None)))
 register_object_set("primitives", lambda: ObjectSet(
     "primitives", _primitives(("box", "cylinder"), None)))
 
@@ -328,3 +370,7 @@ def object_color(name: str) -> tuple[float, float, float, float]:
     """A stable colour per object name, for pictures."""
     h = hashlib.sha256(name.encode()).digest()
     return (0.2 + 0.7 * h[0] / 255, 0.2 + 0.7 * h[1] / 255, 0.2 + 0.7 * h[2] / 255, 1.0)
+
+
+# The household sets register themselves on import (their module needs the names above).
+from vgiga_sim import household  # noqa: E402, F401

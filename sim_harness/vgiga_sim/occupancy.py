@@ -119,6 +119,14 @@ def mesh_hulls(mesh_path: str) -> tuple[np.ndarray, ...]:
     return tuple(hulls)
 
 
+def part_volumes(mesh_path: str | Path) -> list[float]:
+    """Volume (file units cubed) of the convex hull of each part of a mesh: the solid
+    PyBullet simulates for it. Raises MeshError as `mesh_hulls`."""
+    path = str(Path(mesh_path).resolve())
+    mesh_hulls(path)  # the clear error for a flat or broken part
+    return [float(ConvexHull(verts).volume) for verts in _mesh_parts(path)]
+
+
 def check_mesh(mesh_path: str | Path) -> None:
     """Raise MeshError naming the file unless it loads as at least one solid part."""
     mesh_hulls(str(Path(mesh_path).resolve()))

@@ -24,6 +24,7 @@ from vgiga_sim.objects import (
     ObjectModel,
     ObjectSet,
     get_object_set,
+    model_for_source,
     object_color,
 )
 from vgiga_sim.transform import Transform
@@ -49,7 +50,7 @@ class SceneObject:
 
     @property
     def model(self) -> ObjectModel:
-        return ObjectModel(self.name, self.source)
+        return model_for_source(self.name, self.source)
 
 
 @dataclass(frozen=True)
@@ -139,12 +140,23 @@ def build_scene(world: World, spec: SceneSpec) -> list[ObjectInstance]:
 @dataclass(frozen=True)
 class SceneKind:
     """A registered scene recipe. `populate(world, object_set, count)` adds and settles
-    objects in a freshly reset world, drawing every random number from `world.rng`."""
+    objects in a freshly reset world, drawing every random number from `world.rng`.
+
+    `aliases` are set names that mean this kind's own set: `blocks` (the procedural test
+    set), `blocks/train`, `household` (= `household/test`), `household/train`,
+    `household/validation`. Specs and summaries record the set they resolve to."""
 
     name: str
     populate: Callable[[World, ObjectSet, int], None]
     default_train_set: str
     default_test_set: str
+    aliases: dict[str, str] = field(default_factory=dict)
+
+    def object_set(self, name: str | None, default: str | None = None) -> str:
+        """The registered set (or folder) `name` stands for in this kind; None = `default`
+        (unset: the kind's test set)."""
+        name = name or default or self.default_test_set
+        return self.aliases.get(name, name)
 
 
 _KINDS: dict[str, SceneKind] = {}
@@ -172,7 +184,7 @@ def generate_scene(world: World, kind: str, count: int, seed: int,
     if count < 1:
         raise ValueError(f"object count must be >= 1, got {count}")
     scene_kind = get_scene_kind(kind)
-    set_name = object_set or scene_kind.default_test_set
+    set_name = scene_kind.object_set(object_set)
     objects = get_object_set(set_name)
     world.reset(seed)
     scene_kind.populate(world, objects, count)
@@ -258,5 +270,16 @@ def populate_packed(world: World, objects: ObjectSet, count: int) -> None:
         world.remove_state(snapshot)
 
 
-register_scene_kind(SceneKind("pile", populate_pile, "pile/train", "pile/test"))
-register_scene_kind(SceneKind("packed", populate_packed, "packed/train", "packed/test"))
+def _aliases(kind: str) -> dict[str, str]:
+    blocks = {"blocks": f"{kind}/test", "blocks/train": f"{kind}/train",
+              "blocks/test": f"{kind}/test", "household": f"household/{kind}/test"}
+    return blocks | {f"household/{s}": f"household/{kind}/{s}"
+                     for s in ("train", "validation", "test")}
+
+
+# Benchmarks default to the household test objects; training data to the blocks train set
+# (what every shipped dataset was made from), household data is asked for by name.
+register_scene_kind(SceneKind("pile", populate_pile, "pile/train", "household/pile/test",
+                              _aliases("pile")))
+register_scene_kind(SceneKind("packed", populate_packed, "packed/train",
+                              "household/packed/test", _aliases("packed")))

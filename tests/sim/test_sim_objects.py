@@ -62,13 +62,13 @@ def test_sim_train_and_test_splits_are_disjoint(kind: str) -> None:
 
 def test_sim_registry_names_and_unknown_set() -> None:
     names = list_object_sets()
-    assert {"pile/train", "pile/test", "packed/train", "packed/test", "blocks",
+    assert {"pile/train", "pile/test", "packed/train", "packed/test", "boxes",
             "primitives"} <= set(names)
     with pytest.raises(KeyError, match="pile/train"):
         get_object_set("no/such/set")
 
 
-@pytest.mark.parametrize("name", ["pile/test", "packed/test", "blocks"])
+@pytest.mark.parametrize("name", ["pile/test", "packed/test", "boxes"])
 def test_sim_built_in_objects_fit_the_gripper(name: str) -> None:
     """Most objects' shortest horizontal extent fits the 8 cm hand at full scale."""
     smallest_sides = []

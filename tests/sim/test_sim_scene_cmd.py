@@ -15,7 +15,7 @@ def test_sim_scene_command_writes_spec_tsdf_and_picture(tmp_path, capsys) -> Non
                  "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     spec = SceneSpec.load(out / "scene.json")
-    assert spec.kind == "packed" and spec.object_set == "packed/test" and spec.seed == 3
+    assert spec.kind == "packed" and spec.object_set == "household/packed/test" and spec.seed == 3
     assert f"{len(spec.objects)} objects" in printed and "render+fuse" in printed
     values = np.load(out / "tsdf.npy")
     assert values.dtype == np.float32 and values.shape == grid.SHAPE

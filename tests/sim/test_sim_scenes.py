@@ -111,7 +111,7 @@ def test_sim_save_restore_round_trips_the_full_state() -> None:
 
 def test_sim_objects_outside_the_workspace_are_removed() -> None:
     with World() as world:
-        model = get_object_set("blocks").models[0]
+        model = get_object_set("boxes").models[0]
         inside = world.add_object(model, 1.0, Transform.from_translation([0.15, 0.15, 0.1]))
         outside = world.add_object(model, 1.0, Transform.from_translation([0.35, 0.15, 0.1]))
         assert world.remove_objects_outside_workspace() == [outside.body]
