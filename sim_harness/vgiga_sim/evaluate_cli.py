@@ -12,6 +12,31 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+# Run seeds of the clutter-removal benchmark (docs/objects.md, "Honest selection").
+# Every choice (checkpoint, epoch, operating point, calibration) is made with
+# `--split validation`: the validation objects on VALIDATION_SEEDS. `--split test` (the test
+# objects on the reserved TEST_SEEDS) reports each shipped model once. Without --split: the
+# household test objects on DEVELOPMENT_SEEDS, for day-to-day runs.
+DEVELOPMENT_SEEDS = (0, 1, 2, 3, 4)
+VALIDATION_SEEDS = (500, 501, 502, 503, 504)
+TEST_SEEDS = (900, 901, 902, 903, 904)
+SPLIT_SEEDS = {"validation": VALIDATION_SEEDS, "test": TEST_SEEDS}
+
+
+def split_selection(split: str | None, objects: str | None, seeds: list[int] | None
+                    ) -> tuple[str | None, list[int]]:
+    """(object set, run seeds) of `vgiga evaluate`: explicit ones win, then --split's
+    (household/<split> objects, its seeds), then the household test objects on the
+    development seeds (object set None: the scene kind's default)."""
+    if split is not None and split not in SPLIT_SEEDS:
+        raise ValueError(f"--split must be one of {', '.join(sorted(SPLIT_SEEDS))}, "
+                         f"got {split!r}")
+    if seeds is None:
+        seeds = list(SPLIT_SEEDS.get(split or "", DEVELOPMENT_SEEDS))
+    if objects is None and split is not None:
+        objects = f"household/{split}"
+    return objects, list(seeds)
+
 
 def _add_server_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--server", default=None,
@@ -19,7 +44,8 @@ def _add_server_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--grpc", action="store_true", help="talk gRPC instead of REST")
     p.add_argument("--scene", default="pile", choices=["pile", "packed"], help="scene kind")
     p.add_argument("--objects", default=None, metavar="SET",
-                   help="object set; unset = the scene kind's test set (e.g. pile/test)")
+                   help="object set; unset = the household test objects of the scene kind "
+                        "(household/test; blocks = the procedural set, e.g. pile/test)")
     p.add_argument("--model", action="append", default=[], metavar="NAME[:VERSION]",
                    help="model to evaluate; repeat for several; none = the server's "
                         "default model, latest version")
@@ -42,7 +68,14 @@ def add_evaluate_arguments(p: argparse.ArgumentParser) -> None:
                         "executed, so 0.5 is GIGA's --force --best protocol (the best grasp "
                         ">= 0.9, else the best >= 0.5); a round ends when none is left")
     p.add_argument("--rounds", type=int, default=100, help="rounds per seed")
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="run seeds")
+    p.add_argument("--split", default=None, choices=sorted(SPLIT_SEEDS),
+                   help="validation: the household validation objects on the validation "
+                        f"seeds {list(VALIDATION_SEEDS)} (make every choice here); test: the "
+                        f"test objects on the reserved seeds {list(TEST_SEEDS)} (report a "
+                        "shipped model once); --objects / --seeds still override")
+    p.add_argument("--seeds", type=int, nargs="+", default=None,
+                   help="run seeds; unset = those of --split, without it "
+                        f"{list(DEVELOPMENT_SEEDS)}")
     p.add_argument("--workers", type=int, default=1,
                    help="worker processes, each with its own simulator and client")
     p.add_argument("--max-grasps", type=int, default=None,
@@ -131,9 +164,10 @@ def evaluate_command(args: argparse.Namespace) -> int:
         print(f"error: --merge: no summary.json in {', '.join(missing)} (an evaluate "
               "--out folder)", file=sys.stderr)
         return 2
+    objects, seeds = split_selection(args.split, args.objects, args.seeds)
     return _main(
         lambda: evaluate.EvalConfig.from_dict({
-            **_common(args), "rounds": args.rounds, "seeds": args.seeds,
+            **_common(args), "object_set": objects, "rounds": args.rounds, "seeds": seeds,
             "workers": args.workers, "figure_steps": args.figure_steps,
             "ray_address": args.ray}),
         lambda cfg: (evaluate.rebuild_report(cfg, merge) if args.report_only

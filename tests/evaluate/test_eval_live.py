@@ -16,7 +16,13 @@ import numpy as np
 import pytest
 from evalsetup import eval_config, run_in_thread
 
-from vgiga_sim import diversity, evaluate
+from vgiga_sim import diversity, evaluate, household
+from vgiga_sim.evaluate_cli import (
+    DEVELOPMENT_SEEDS,
+    TEST_SEEDS,
+    VALIDATION_SEEDS,
+    split_selection,
+)
 
 GRASP_KEYS = {"model", "seed", "round", "step", "position", "orientation", "quality",
               "success", "outcome", "model_version", "model_digest", "latency_ms"}
@@ -66,7 +72,8 @@ def test_one_round_writes_valid_logs_and_summary(live_server, tmp_path):
     expect_gsr = 100 * rec["successes"] / rec["attempts"] if rec["attempts"] else 0.0
     assert gsr["val"] == pytest.approx([expect_gsr]) and gsr["std"] == 0.0
     assert dr["val"] == pytest.approx([100 * rec["successes"] / rec["objects"]])
-    assert (doc["vgiga"]["scene"], doc["vgiga"]["object_set"]) == ("pile", "pile/test")
+    assert (doc["vgiga"]["scene"], doc["vgiga"]["object_set"]) == ("pile",
+                                                                   "household/pile/test")
     assert json.loads((out / "config.json").read_text())["noise"] == "dex"
     assert (out / "table.md").read_text().startswith("| Method | Pile GSR (%) | Pile DR (%) |")
     report = (out / "report.md").read_text()
@@ -117,6 +124,36 @@ def test_cli_over_grpc_prints_the_summary(live_server, tmp_path):
     assert "\ngiga: GSR " in "\n" + proc.stdout
     assert json.loads((out / "config.json").read_text())["transport"] == "grpc"
     assert (out / "rounds" / "giga" / "3-0.json").exists()
+
+
+def test_cli_split_validation_runs_the_validation_objects(live_server, tmp_path):
+    out = tmp_path / "val"
+    proc = subprocess.run(
+        [sys.executable, "-m", "vgiga.cli", "evaluate", "--server", live_server.url,
+         "--model", "giga", "--scene", "packed", "--split", "validation", "--rounds", "1",
+         "--seeds", str(VALIDATION_SEEDS[0]), "--out", str(out), "--num-samples", "2",
+         "--max-grasps", "8", "--no-progress", "--figure-steps", "0"],
+        capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((out / "summary.json").read_text())["giga"]
+    assert summary["object_set"] == "household/packed/validation"
+    assert summary["seeds"] == [VALIDATION_SEEDS[0]]
+    rec = json.loads((out / "rounds" / "giga" / f"{VALIDATION_SEEDS[0]}-0.json").read_text())
+    validation = {f"household/{i.name}" for i in household.items("validation", packed=True)}
+    assert rec["scene"]["objects"]
+    assert {o["name"] for o in rec["scene"]["objects"]} <= validation
+
+
+def test_split_selection_reserves_seeds() -> None:
+    assert split_selection(None, None, None) == (None, list(DEVELOPMENT_SEEDS))
+    assert split_selection("validation", None, None) == ("household/validation",
+                                                         list(VALIDATION_SEEDS))
+    assert split_selection("test", None, None) == ("household/test", list(TEST_SEEDS))
+    assert split_selection("test", "blocks", [7]) == ("blocks", [7])
+    assert not set(VALIDATION_SEEDS) & set(TEST_SEEDS)
+    assert not set(DEVELOPMENT_SEEDS) & (set(VALIDATION_SEEDS) | set(TEST_SEEDS))
+    with pytest.raises(ValueError, match="--split must be one of test, validation"):
+        split_selection("train", None, None)
 
 
 def test_unknown_model_and_changed_protocol_are_refused(live_server, tmp_path):
