@@ -78,13 +78,13 @@ SERVER=$!
 trap 'kill $SERVER' EXIT
 sleep 20
 for kind in pile packed; do
-  vgiga evaluate --server http://127.0.0.1:8765 --scene "$kind" --rounds "$ROUNDS" \
+  vgiga evaluate --server http://127.0.0.1:8765 --scene "$kind" --objects blocks --rounds "$ROUNDS" \
       --seeds 0 1 2 3 4 --model vgiga --model giga --model vgiga-cvae \
       --model vgiga-cvae-uncal --workers 2 --out "$RUNS/eval-$kind"
 done
 vgiga evaluate --out "$RUNS/eval-pile" --report-only --merge "$RUNS/eval-packed"
 for kind in pile packed; do  # uncalibrated vgiga-cvae at min quality 0.25 (docs/results.md)
-  vgiga evaluate --server http://127.0.0.1:8765 --scene "$kind" --rounds "$ROUNDS" \
+  vgiga evaluate --server http://127.0.0.1:8765 --scene "$kind" --objects blocks --rounds "$ROUNDS" \
       --seeds 0 1 2 3 4 --model vgiga-cvae-uncal --min-quality 0.25 --workers 2 \
       --out "$RUNS/eval-$kind-cvae025"
 done
@@ -92,11 +92,11 @@ python scripts/grasp_failures.py "$RUNS/eval-packed" "$RUNS/eval-pile"
 
 # 6. Diversity on fixed test scenes (dense simulated ground truth, cached in gt/).
 for kind in pile packed; do
-  vgiga diversity --server http://127.0.0.1:8765 --scene "$kind" --model vgiga --model giga \
+  vgiga diversity --server http://127.0.0.1:8765 --scene "$kind" --objects blocks --model vgiga --model giga \
       --model vgiga-cvae --model vgiga-cvae-uncal --scenes 4 --out "$RUNS/div-$kind"
   mkdir -p "$RUNS/div-$kind-cvae025"  # same scenes: reuse their simulated ground truth
   cp -r "$RUNS/div-$kind/gt" "$RUNS/div-$kind-cvae025/"
-  vgiga diversity --server http://127.0.0.1:8765 --scene "$kind" --model vgiga-cvae-uncal \
+  vgiga diversity --server http://127.0.0.1:8765 --scene "$kind" --objects blocks --model vgiga-cvae-uncal \
       --min-quality 0.25 --temperatures --scenes 4 --out "$RUNS/div-$kind-cvae025"
 done
 
@@ -135,7 +135,7 @@ serve_and_evaluate() {
   sleep 20
   for kind in packed pile; do
     # shellcheck disable=SC2086
-    vgiga evaluate --server "http://127.0.0.1:$port" --scene "$kind" --rounds "$ROUNDS" \
+    vgiga evaluate --server "http://127.0.0.1:$port" --scene "$kind" --objects blocks --rounds "$ROUNDS" \
         --seeds 0 1 2 3 4 "${models[@]}" --workers 2 --out "$out-$kind" ${EVAL_ARGS:-}
   done
   kill "$pid"
@@ -383,10 +383,10 @@ sleep 20
 for kind in packed pile; do
   rm -rf "$RUNS/div5-$kind" && mkdir -p "$RUNS/div5-$kind"
   [ -d "$RUNS/div-$kind/gt" ] && cp -r "$RUNS/div-$kind/gt" "$RUNS/div5-$kind/"
-  vgiga diversity --server http://127.0.0.1:8885 --scene "$kind" --model giga \
+  vgiga diversity --server http://127.0.0.1:8885 --scene "$kind" --objects blocks --model giga \
       --model vgiga-cvae:4 --model vgiga-cvae:5 --scenes 4 --out "$RUNS/div5-$kind"
   mkdir -p "$RUNS/div23-$kind" && cp -r "$RUNS/div5-$kind/gt" "$RUNS/div23-$kind/"
-  vgiga diversity --server http://127.0.0.1:8885 --scene "$kind" --model giga \
+  vgiga diversity --server http://127.0.0.1:8885 --scene "$kind" --objects blocks --model giga \
       --model vgiga-cvae-fz2369-s0:1 --scenes 4 --out "$RUNS/div23-$kind"
 done
 kill "$pid"

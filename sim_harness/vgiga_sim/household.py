@@ -298,21 +298,28 @@ def household_set(kind: str, split: str) -> ObjectSet:
     return ObjectSet(name, tuple(model(i) for i in items(split, kind == "packed")))
 
 
-def set_manifest(kind: str, split: str) -> dict:
-    """Where every object of a set comes from: package, version, file, licence, values."""
-    out = []
-    for item in items(split, kind == "packed"):
+def catalogue_manifest() -> dict:
+    """Where every household object comes from (package, version, file, hash, licence),
+    the values it was prepared with, and which objects each registered set holds."""
+    objects = []
+    for item in CATALOGUE:
         m = meta(item)
-        out.append({k: m[k] for k in ("name", "category", "package", "package_version",
-                                      "path", "source_sha256", "parts", "volume_m3",
-                                      "density", "friction", "extents_m")}
-                   | {"licence": LICENCES[item.package],
-                      "mass_kg_at_scale_1": item.density * m["volume_m3"]})
-    return {"set": f"household/{kind}/{split}", "objects": out}
+        objects.append({k: m[k] for k in ("name", "category", "split", "packed", "package",
+                                          "package_version", "path", "source_sha256",
+                                          "parts", "volume_m3", "density", "friction")}
+                       | {"licence": LICENCES[item.package],
+                          "extents_m": [round(e, 4) for e in m["extents_m"]],
+                          "mass_kg_at_scale_1": round(item.density * m["volume_m3"], 4)})
+    sets = {f"household/{kind}/{split}": [i.name for i in items(split, kind == "packed")]
+            for kind in ("pile", "packed") for split in SPLITS}
+    return {"format": "vgiga-object-sets", "version": HOUSEHOLD_VERSION,
+            "hand_fit_m": HAND_FIT, "friction": HOUSEHOLD_FRICTION,
+            "category_split": CATEGORY_SPLIT, "sets": sets, "objects": objects}
 
 
-LICENCES = {"robosuite": "MIT (robosuite's LICENSE)",
-            "pybullet": "zlib (Bullet Physics / pybullet's LICENSE.txt)"}
+LICENCES = {"robosuite": "MIT (robosuite's LICENSE: Stanford Vision and Learning Lab and "
+                         "UT Robot Perception and Learning Lab)",
+            "pybullet": "zlib (pybullet's licence; pybullet_data models by Erwin Coumans)"}
 
 for _kind in ("pile", "packed"):
     for _split in SPLITS:

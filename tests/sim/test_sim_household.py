@@ -155,3 +155,18 @@ def test_sim_blocks_set_reproduces_the_procedural_scene(kind: str) -> None:
         np.testing.assert_allclose([got["scale"], *got["position"], *got["orientation"]],
                                    [want["scale"], *want["position"], *want["orientation"]],
                                    atol=1e-9)
+
+
+def test_sim_committed_object_manifest_matches_the_built_sets() -> None:
+    """docs/objects/household.manifest.json (sources, versions, hashes, licences, values) is
+    what the installed packages build today."""
+    committed = json.loads((Path(__file__).parents[2] / "docs" / "objects"
+                            / "household.manifest.json").read_text())
+    built = household.catalogue_manifest()
+    assert {k: v for k, v in committed.items() if k != "objects"} == {
+        k: v for k, v in built.items() if k != "objects"}
+    assert len(committed["objects"]) == len(built["objects"])
+    for want, got in zip(committed["objects"], built["objects"], strict=True):
+        exact = {k: v for k, v in want.items() if not isinstance(v, float | list)}
+        assert exact == {k: got[k] for k in exact}
+        assert got["volume_m3"] == pytest.approx(want["volume_m3"], rel=0.01)
