@@ -48,8 +48,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--scene", default="pile", help="scene kind: pile or packed")
     p.add_argument("--objects", default=None,
-                   help="object set name or a folder of .urdf/.obj files (default: the "
-                        "scene kind's train set)")
+                   help="object set name (household/train for the household objects; "
+                        "docs/objects.md) or a folder of .urdf/.obj files (default: "
+                        "blocks/train, the kind's procedural train set)")
     p.add_argument("--grasps", type=int, required=True,
                    help="grasp points to label in all (rounded up to whole scenes)")
     p.add_argument("--grasps-per-scene", type=int, default=120, help="grasp points per scene")
