@@ -62,13 +62,15 @@ trap 'kill $SERVER' EXIT
 python -c "from vgiga_client import Client; Client('http://127.0.0.1:$PORT').wait_ready(300)"
 MODELS=(--model giga --model vgiga --model vgiga-cvae:4 --model vgiga-cvae:5)
 for kind in pile packed; do
-  vgiga evaluate --server "http://127.0.0.1:$PORT" --scene "$kind" --rounds "$ROUNDS" \
+  vgiga evaluate --server "http://127.0.0.1:$PORT" --scene "$kind" --objects blocks \
+      --rounds "$ROUNDS" \
       --seeds 0 1 2 3 4 "${MODELS[@]}" --workers 2 --out "$RUNS/eval-$kind"
 done
 vgiga evaluate --out "$RUNS/eval-pile" --report-only --merge "$RUNS/eval-packed"
 python scripts/grasp_failures.py "$RUNS/eval-packed" "$RUNS/eval-pile"
 for kind in pile packed; do
-  vgiga diversity --server "http://127.0.0.1:$PORT" --scene "$kind" "${MODELS[@]}" \
+  vgiga diversity --server "http://127.0.0.1:$PORT" --scene "$kind" --objects blocks \
+      "${MODELS[@]}" \
       --scenes 4 --out "$RUNS/div-$kind"
 done
 kill "$SERVER" && trap - EXIT

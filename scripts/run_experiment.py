@@ -53,8 +53,11 @@ STAGE_KEYS: dict[str, tuple[type | tuple[type, ...], Any]] = {
 REQUIRED = {"name", "dataset", "lr"}
 CALIBRATE_KEYS = {"dataset"}
 SHIP_KEYS = {"name", "version"}
-EVALUATE_KEYS = {"scenes", "rounds", "seeds", "compare", "min_quality", "workers"}
-DIVERSITY_KEYS = {"scenes", "compare", "min_quality", "temperatures", "test_scenes"}
+EVALUATE_KEYS = {"scenes", "objects", "rounds", "seeds", "compare", "min_quality", "workers"}
+DIVERSITY_KEYS = {"scenes", "objects", "compare", "min_quality", "temperatures", "test_scenes"}
+# Every declared run was measured on the procedural test sets, which `vgiga evaluate` names
+# "blocks" since the household sets became its default (docs/objects.md).
+DEFAULT_EVAL_OBJECTS = "blocks"
 SCENE_KINDS = {"pile", "packed"}
 
 
@@ -239,7 +242,8 @@ def plan(path: Path, exp: dict[str, Any], data: Path, runs: Path, models: Path,
             cfg = exp[table]
             served = [f"{name}:{version}", *cfg.get("compare", [])]
             for kind in cfg.get("scenes", ["pile", "packed"]):
-                argv = [*vg, command, "--server", server, "--scene", kind]
+                argv = [*vg, command, "--server", server, "--scene", kind,
+                        "--objects", str(cfg.get("objects", DEFAULT_EVAL_OBJECTS))]
                 for m in served:
                     argv += ["--model", m]
                 if table == "evaluate":

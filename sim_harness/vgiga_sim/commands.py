@@ -22,9 +22,10 @@ def register(add: Callable[..., argparse.ArgumentParser]) -> None:
     )
     p.add_argument("--kind", default="pile", help="scene kind: pile or packed")
     p.add_argument("--objects", default=None,
-                   help="object set name (pile/train, pile/test, packed/train, packed/test, "
-                        "blocks, primitives) or a folder of .urdf/.obj files "
-                        "(default: the kind's test set)")
+                   help="object set: household/test (the default), household/validation, "
+                        "household/train, blocks (the procedural test set of the kind), "
+                        "blocks/train, a registered name (pile/test, household/pile/test, "
+                        "boxes, primitives, ...) or a folder of .urdf/.obj files")
     p.add_argument("--seed", type=int, default=0, help="seed of everything in the scene")
     p.add_argument("--count", type=int, default=5, help="objects requested")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created if missing)")
@@ -47,8 +48,9 @@ def register(add: Callable[..., argparse.ArgumentParser]) -> None:
     )
     p.add_argument("--scene", default="pile", help="scene kind: pile or packed")
     p.add_argument("--objects", default=None,
-                   help="object set name or a folder of .urdf/.obj files (default: the "
-                        "scene kind's train set)")
+                   help="object set name (household/train for the household objects; "
+                        "docs/objects.md) or a folder of .urdf/.obj files (default: "
+                        "blocks/train, the kind's procedural train set)")
     p.add_argument("--grasps", type=int, required=True,
                    help="grasp points to label in all (rounded up to whole scenes)")
     p.add_argument("--grasps-per-scene", type=int, default=120, help="grasp points per scene")
