@@ -14,7 +14,8 @@ them). The layout of one run, RUN = the file's stem:
   MODELS/NAME/VERSION when the declaration has [ship], else into RUNS/RUN/repo, a copy of
   MODELS, as `<model>-RUN` version 1 (a version is written once: an existing one is kept);
 - [evaluate] and [diversity] serve that repository on loopback and run `vgiga evaluate` /
-  `vgiga diversity` into RUNS/RUN/eval-KIND and RUNS/RUN/div-KIND.
+  `vgiga diversity` into RUNS/RUN/eval-KIND and RUNS/RUN/div-KIND, on the blocks object
+  sets unless the table's `objects` names another.
 
 The keys (see experiments/README.md for the runs): top level `summary`, `model`, `set`
 (ModelConfig overrides, as `vgiga train --set`), `outputs` (where the outputs of the run
