@@ -40,7 +40,7 @@ def rss_mb(pid: int) -> float:
 
 
 def start(models: Path) -> tuple[subprocess.Popen, dict]:
-    cmd = [sys.executable, "-m", "vgiga.cli", "serve", "--models", str(models), "--host",
+    cmd = [sys.executable, "-m", "vgiga_cli", "serve", "--models", str(models), "--host",
            "127.0.0.1", "--http-port", "0", "--grpc-port", "0", "--log-level", "error"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     ports: dict = {}

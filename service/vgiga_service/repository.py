@@ -22,11 +22,12 @@ import logging
 import re
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
+from vgiga.grasps import DetectParams, DetectResult, TsdfVolume
 from vgiga_service.errors import ErrorKind, ServiceError
 
 log = logging.getLogger("vgiga.service.repository")
@@ -35,13 +36,60 @@ DEFAULT_FILE = "default"  # models/default: the default model's name, one line
 VERSION_DIR = re.compile(r"[1-9][0-9]*")  # ASCII digits, no leading zero
 
 
+@runtime_checkable
+class ServedModel(Protocol):
+    """What the service needs of a loaded model version, whatever its family: the loader
+    (`vgiga.checkpoint.load_model_version` for the vgiga families) returns one, the
+    repository checks it with `verify()` before serving it, the engine calls `detect` /
+    `detect_batch`, and the model endpoints describe it. Another model family is served
+    by a loader that returns an object with these members."""
+
+    @property
+    def digest(self) -> str:
+        """sha256 of the weights: names exactly what answered."""
+        ...
+
+    @property
+    def predicts_width(self) -> bool: ...
+
+    @property
+    def stochastic(self) -> bool:
+        """Whether `num_samples` and `temperature` change its answer."""
+        ...
+
+    @property
+    def card(self) -> Mapping[str, Any]:
+        """The model card; its "name" must be the model's folder name."""
+        ...
+
+    @property
+    def config(self) -> Mapping[str, Any]: ...
+
+    def verify(self) -> None:
+        """Warm up and check itself; raise (the loader's checkpoint error) if unfit."""
+        ...
+
+    def detect(self, vol: TsdfVolume, params: DetectParams, max_samples: int | None = None,
+               cancelled: Callable[[], bool] | None = None) -> DetectResult:
+        """Ranked grasps for one grid. `max_samples`: raise `vgiga.inference.WorkLimitError`
+        before any work when the request would decode more grasp samples; `cancelled`:
+        asked now and then, stop with `vgiga.inference.CancelledError` when it says true."""
+        ...
+
+    def detect_batch(self, items: Sequence[tuple[TsdfVolume, DetectParams]],
+                     max_samples: int | None = None,
+                     cancelled: Callable[[], bool] | None = None) -> list[DetectResult]:
+        """`detect` of several grids at once; each result equals its `detect`."""
+        ...
+
+
 @dataclass(frozen=True)
 class LoadedVersion:
     """One verified model version and the files it was loaded from."""
 
     name: str
     version: int
-    model: Any  # vgiga.checkpoint's loaded model: .detect, .detect_batch, .digest, ...
+    model: ServedModel
     path: Path
     fingerprint: tuple
     loaded_at: float
@@ -90,7 +138,7 @@ def _fingerprint_or_none(path: Path) -> tuple | None:
         return None
 
 
-def guarded_loader(limits: Any = None) -> Callable[[Path], Any]:
+def guarded_loader(limits: Any = None) -> Callable[[Path], ServedModel]:
     """The server's loader: the static checks (files, config ranges, header shapes against
     a meta-device model, parameter limit, digest) run here; then the version is loaded
     and verified in a child process under `limits` (a `loadguard.LoadLimits`: deadline
@@ -100,7 +148,7 @@ def guarded_loader(limits: Any = None) -> Callable[[Path], Any]:
 
     limits = limits or LoadLimits()
 
-    def load(path: Path) -> Any:
+    def load(path: Path) -> ServedModel:
         check_version_dir(path, strict_files=True)  # here, cheap: no tensor, no model
         check_in_child(path, limits)
         return load_model_version(path, strict_files=True)
@@ -108,8 +156,8 @@ def guarded_loader(limits: Any = None) -> Callable[[Path], Any]:
     return load
 
 
-def _default_loader(limits: Any = None) -> tuple[Callable[[Path], Any], tuple[type[Exception],
-                                                                             ...]]:
+def _default_loader(limits: Any = None) -> tuple[Callable[[Path], ServedModel],
+                                                 tuple[type[Exception], ...]]:
     from vgiga.checkpoint import CheckpointError
     from vgiga_service.loadguard import LoadRefusedError
 
@@ -128,7 +176,7 @@ class ModelRepository:
         self,
         root: Path,
         default_model: str | None = None,
-        loader: Callable[[Path], Any] | None = None,
+        loader: Callable[[Path], ServedModel] | None = None,
         checkpoint_error: type[Exception] | tuple[type[Exception], ...] | None = None,
         load_limits: Any = None,
     ) -> None:

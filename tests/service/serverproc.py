@@ -82,7 +82,7 @@ def start_server(repo: Path, log: Path, *args: str, env: dict | None = None,
     """Start `vgiga serve` and wait for its `wait_for` event line on stdout: "listening"
     (ports open, models still loading), "loaded" (the start-up load finished, ready or
     not) or "ready" (the default model is verified)."""
-    cmd = [sys.executable, "-m", "vgiga.cli", "serve", "--models", str(repo),
+    cmd = [sys.executable, "-m", "vgiga_cli", "serve", "--models", str(repo),
            "--host", "127.0.0.1", "--http-port", "0", "--grpc-port", "0",
            "--drain-timeout-s", "10", "--log-level", "warning", *args]
     full_env = {k: v for k, v in os.environ.items() if not k.startswith("VGIGA_")}

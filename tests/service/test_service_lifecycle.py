@@ -321,7 +321,7 @@ def test_start_up_failures_are_loud_and_name_what_is_wrong(
     port = busy.getsockname()[1]
     try:
         argv = [a.format(tmp=tmp_path, busy=port) for a in args]
-        r = subprocess.run([sys.executable, "-m", "vgiga.cli", "serve", "--host", "127.0.0.1",
+        r = subprocess.run([sys.executable, "-m", "vgiga_cli", "serve", "--host", "127.0.0.1",
                             "--http-port", "0", "--models", str(tmp_path), *argv],
                            capture_output=True, text=True, timeout=120)
     finally:
