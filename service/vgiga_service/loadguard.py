@@ -37,8 +37,8 @@ class LoadRefusedError(RuntimeError):
 class LoadLimits:
     """`timeout_s`: wall-clock seconds for the child (start, import, load, verify);
     `memory_mb`: its address-space limit (RLIMIT_AS), MiB. Measured on the 2-core
-    machine: a shipped version's check takes ~3-6 s and peaks at ~1.3 GiB of address
-    space (torch's libraries and thread stacks, not the weights)."""
+    machine: a shipped version's check takes 4-18 s (with the machine's load) and fits
+    in 1000 MiB of address space but not in 600 (torch's libraries, not the weights)."""
 
     timeout_s: float = 60.0
     memory_mb: int = 4096

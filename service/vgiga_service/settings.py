@@ -40,7 +40,7 @@ class Settings:
     log_level: str = "info"  # VGIGA_LOG_LEVEL
     # VGIGA_LOAD_TIMEOUT_S / VGIGA_LOAD_MEMORY_MB: the deadline and the address-space
     # bound of the child process that loads and verifies each model version before the
-    # server loads it (vgiga_service.loadguard; a shipped version needs ~5 s, ~1.3 GiB)
+    # server loads it (vgiga_service.loadguard; a shipped version needs 4-18 s, < 1000 MiB)
     load_timeout_s: float = 60.0
     load_memory_mb: int = 4096
     # VGIGA_TLS_CERT / VGIGA_TLS_KEY: PEM certificate chain and private key; both given,
