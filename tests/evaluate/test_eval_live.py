@@ -129,7 +129,7 @@ def test_cli_over_grpc_prints_the_summary(live_server, tmp_path):
 def test_cli_split_validation_runs_the_validation_objects(live_server, tmp_path):
     out = tmp_path / "val"
     proc = subprocess.run(
-        [sys.executable, "-m", "vgiga.cli", "evaluate", "--server", live_server.url,
+        [sys.executable, "-m", "vgiga_cli", "evaluate", "--server", live_server.url,
          "--model", "giga", "--scene", "packed", "--split", "validation", "--rounds", "1",
          "--seeds", str(VALIDATION_SEEDS[0]), "--out", str(out), "--num-samples", "2",
          "--max-grasps", "8", "--no-progress", "--figure-steps", "0"],
