@@ -1,4 +1,4 @@
-"""Checkpoints and the model-repository layout (DESIGN.md, 'Model repository').
+"""Checkpoints and the model-repository layout (docs/model_core.md, 'Checkpoint format').
 
 A model version directory `models/<name>/<version>/` holds:
 
@@ -141,6 +141,8 @@ def render_card_md(card: dict[str, Any]) -> str:
               f"- predicts width: {card.get('predicts_width')}",
               f"- stochastic: {card.get('stochastic')}",
               f"- code version: {card.get('code_version')}", ""]
+    if card.get("reason_to_ship"):  # why this version is in the shipped repository
+        lines += ["## Why it ships", "", str(card["reason_to_ship"]), ""]
     if card.get("departures_from_paper"):
         lines += ["## Departures from the paper / GIGA", ""]
         lines += [f"- {d}" for d in card["departures_from_paper"]] + [""]
@@ -302,7 +304,7 @@ def load_model_version(path: Path) -> ModelVersion:
         raise CheckpointError(f"{path / CONFIG}: not valid JSON ({exc})") from exc
     except (ConfigError, UnknownModelError) as exc:
         raise CheckpointError(f"{path / CONFIG}: {exc}") from exc
-    # The card is part of a version (DESIGN: weights + config + card) and carries the
+    # The card is part of a version (weights + config + card) and carries the
     # weights' digest: without it a damaged weights file would load unchecked.
     if not (path / CARD_JSON).is_file():
         raise CheckpointError(f"{path}: missing {CARD_JSON} (the model card, with the sha256 "
