@@ -43,5 +43,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="SIGTERM waits this long for requests in flight (VGIGA_DRAIN_TIMEOUT_S)")
     p.add_argument("--torch-threads", type=int, default=None,
                    help="torch intra-op threads, 0 = torch's default (VGIGA_TORCH_THREADS)")
+    p.add_argument("--no-viewer", dest="viewer", action="store_const", const=False,
+                   default=None, help="do not serve the browser viewer at /viewer "
+                   "(VGIGA_VIEWER=0; default on)")
     p.add_argument("--log-level", default=None, choices=["debug", "info", "warning", "error"],
                    help="VGIGA_LOG_LEVEL")

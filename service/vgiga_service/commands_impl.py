@@ -10,7 +10,7 @@ from vgiga_service.settings import Settings
 
 _FLAGS = ("models", "host", "http_port", "grpc_port", "default_model", "control_token",
           "workers", "max_batch", "batch_delay_ms", "max_queue", "max_body_bytes",
-          "max_samples", "drain_timeout_s", "torch_threads", "log_level")
+          "max_samples", "drain_timeout_s", "torch_threads", "log_level", "viewer")
 
 
 SPINCOUNT = "10000"

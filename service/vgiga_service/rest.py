@@ -33,6 +33,7 @@ from vgiga_service.contract import (
 )
 from vgiga_service.errors import ErrorKind, ServiceError, invalid
 from vgiga_service.schemas import DetectResponse, ErrorBody
+from vgiga_service.viewer import add_viewer
 
 RAW_TYPES = ("application/octet-stream", "application/x-npy")
 OIP_HEADER_LENGTH = "inference-header-content-length"
@@ -276,6 +277,8 @@ def create_app(service: Service) -> FastAPI:
         return Response(service.metrics.render(), media_type=CONTENT_TYPE_LATEST)
 
     _add_oip_routes(app, service, limit)
+    if service.settings.viewer:
+        add_viewer(app)
     app.add_middleware(_Metrics, service=service)
     return app
 

@@ -38,6 +38,8 @@ class Settings:
     grpc_max_connection_age_s: float = 300.0  # VGIGA_GRPC_MAX_CONNECTION_AGE_S
     torch_threads: int = 0  # VGIGA_TORCH_THREADS: 0 = torch's default
     log_level: str = "info"  # VGIGA_LOG_LEVEL
+    # VGIGA_VIEWER: serve the browser viewer at GET /viewer (0 = off: those routes answer 404)
+    viewer: bool = True
 
     def __post_init__(self) -> None:
         """Refuse values the server cannot run with, naming the flag and the variable."""
@@ -71,6 +73,13 @@ class Settings:
 
 def _convert(name: str, type_name: object, raw: str) -> object:
     kind = str(type_name)
+    if kind.startswith("bool"):
+        flag = raw.strip().lower()
+        if flag in ("1", "true", "yes", "on"):
+            return True
+        if flag in ("0", "false", "no", "off"):
+            return False
+        raise ValueError(f"VGIGA_{name.upper()}={raw!r} is not a switch (use 1 or 0)")
     try:
         if kind.startswith("int"):
             return int(raw)
