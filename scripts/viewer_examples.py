@@ -19,6 +19,7 @@ import numpy as np
 
 from vgiga_sim.camera import CameraIntrinsic
 from vgiga_sim.scene_cmd import parse_views
+from vgiga_sim.viewer_rounds import camera_entry
 
 DEST = Path(__file__).resolve().parent.parent / "service/vgiga_service/viewer_assets/examples"
 
@@ -45,10 +46,7 @@ def build(name: str, kind: str, seed: int, views: str, about: str, work: Path) -
     tmp = DEST / f".{name}.npy.gz.tmp"
     tmp.write_bytes(packed)
     tmp.rename(DEST / f"{name}.npy.gz")
-    k = CameraIntrinsic()
-    cameras = [{"T_world_cam": np.round(v.inverse().as_matrix(), 6).tolist(),
-                "intrinsic": {"width": k.width, "height": k.height, "fx": k.fx, "fy": k.fy,
-                              "cx": k.cx, "cy": k.cy}} for v in parse_views(views)]
+    cameras = [camera_entry(v, CameraIntrinsic()) for v in parse_views(views)]
     return {"name": name, "about": about, "kind": kind, "seed": seed,
             "object_set": spec.get("object_set"), "objects": len(spec.get("objects", [])),
             "command": " ".join([*command, "--out", "DIR"]) + "  # DIR/tsdf.npy",

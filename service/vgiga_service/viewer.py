@@ -14,7 +14,7 @@ from functools import cache
 from pathlib import Path
 
 from fastapi import APIRouter, FastAPI, Request
-from fastapi.responses import FileResponse, Response
+from fastapi.responses import FileResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
 
 from vgiga_service.errors import ErrorKind, ServiceError
@@ -55,6 +55,12 @@ def add_viewer(app: FastAPI) -> None:
         return FileResponse(ASSETS / "index.html", media_type="text/html",
                             headers={"Content-Security-Policy": CSP,
                                      "Cache-Control": "no-cache"})
+
+    @router.get("/viewer/", include_in_schema=False)
+    async def page_slash(request: Request) -> Response:
+        # The page's links are relative to /viewer: send /viewer/ there, query kept.
+        query = f"?{request.url.query}" if request.url.query else ""
+        return RedirectResponse(f"../viewer{query}", status_code=307)
 
     @router.get("/viewer/examples", summary="The example scenes the viewer ships")
     async def examples() -> Response:

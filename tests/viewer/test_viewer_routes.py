@@ -35,6 +35,8 @@ def test_page_assets_and_examples_are_served(viewer_server) -> None:
         assert "//" not in ref, f"the page names an outside URL {ref}"
         r = httpx.get(f"{url}/{ref}")
         assert r.status_code == 200, ref
+    slash = httpx.get(f"{url}/viewer/?example=pile", follow_redirects=True)
+    assert slash.url.path == "/viewer" and slash.url.query == b"example=pile"
     js = httpx.get(f"{url}/viewer/assets/viewer.js").text
     assert re.search(r'from "\./vendor/three\.min\.js"', js)
     assert httpx.get(f"{url}/viewer/assets/vendor/three.min.js").status_code == 200

@@ -795,21 +795,27 @@ async function openFile(file) {
 
 function hideRounds() { state.rounds = null; $("rounds").hidden = true; }
 
-async function openRounds(file) {
-  const doc = JSON.parse(await file.text());
-  if (doc.format !== "vgiga-viewer-rounds/1" || !Array.isArray(doc.rounds)) {
-    throw new Error(`${file.name} is not a vgiga evaluate viewer file (format vgiga-viewer-rounds/1)`);
-  }
+/** One or more round files of `vgiga evaluate` (viewer/<model>/<seed>-<round>.json). */
+async function openRounds(files) {
   const steps = [];
-  for (const r of doc.rounds) {
-    r.steps.forEach((s, k) => steps.push({ round: r, step: k, data: s }));
+  let first = null;
+  for (const file of files) {
+    const doc = JSON.parse(await file.text());
+    if (doc.format !== "vgiga-viewer-rounds/1" || !Array.isArray(doc.rounds)) {
+      throw new Error(`${file.name} is not a round file of vgiga evaluate (format vgiga-viewer-rounds/1)`);
+    }
+    first = first || doc;
+    for (const r of doc.rounds) {
+      r.steps.forEach((s, k) => steps.push({ doc, round: r, step: k, data: s }));
+    }
   }
-  if (!steps.length) throw new Error(`${file.name} holds no detect steps`);
-  state.rounds = { doc, steps, at: -1 };
+  if (!steps.length) throw new Error("the round files hold no detect step");
+  state.rounds = { steps, at: -1 };
   const sel = $("round-step");
   sel.textContent = "";
   steps.forEach((s, n) => sel.add(new Option(
-    `seed ${s.round.seed} round ${s.round.round} step ${s.step + 1}: ${s.data.outcome}`, String(n))));
+    `${s.round.label || s.round.model.name} seed ${s.round.seed} round ${s.round.round} ` +
+    `step ${s.step + 1}: ${s.data.outcome}`, String(n))));
   $("rounds").hidden = false;
   await showRoundStep(0);
 }
@@ -819,19 +825,19 @@ async function showRoundStep(n) {
   if (!r || n < 0 || n >= r.steps.length) return;
   r.at = n;
   $("round-step").value = String(n);
-  const { round, step, data } = r.steps[n];
+  const { doc, round, step, data } = r.steps[n];
   const raw = data.tsdf.encoding === "gzip+base64" ? await gunzip(base64ToBytes(data.tsdf.data))
     : base64ToBytes(data.tsdf.data).buffer;
-  setVolume(readVolume(raw), `${r.doc.model.name} v${r.doc.model.version}, ${r.doc.scene} ` +
-            `seed ${round.seed} round ${round.round} step ${step + 1}`, { cameras: r.doc.cameras });
+  const model = `${round.model.name}${round.model.version ? ` v${round.model.version}` : ""}`;
+  setVolume(readVolume(raw), `${model}, ${doc.scene} seed ${round.seed} round ${round.round} ` +
+            `step ${step + 1} of ${round.steps.length}`, { cameras: doc.cameras });
   state.mode = "rounds";
-  layout([`${r.doc.model.name} v${r.doc.model.version}: what detect saw and answered`]);
-  const response = { grasps: data.grasps, model: r.doc.model, timing_ms: data.timing_ms || {} };
-  const request = Object.assign({}, r.doc.request);
+  layout([`${model}: what detect saw and answered`]);
+  const response = { grasps: data.grasps, model: round.model, timing_ms: data.timing_ms || {} };
+  const request = Object.assign({ model: round.model.name }, doc.request);
   state.views[0].setResult(request, response, { executed: data.executed ?? -1 });
-  const ex = data.executed != null && data.executed >= 0 ? `grasp ${data.executed + 1} executed` : "no grasp executed";
-  $("round-info").textContent = `${ex}: ${data.outcome}` +
-    (round.outcome ? `\nround: ${round.outcome}` : "");
+  const ex = data.executed != null ? `grasp ${data.executed + 1} executed` : "no grasp executed";
+  $("round-info").textContent = `${ex}: ${data.outcome}\nround: ${round.outcome || round.end}`;
 }
 
 // --- wiring ----------------------------------------------------------------------------------
@@ -861,8 +867,8 @@ async function main() {
     if (f) run(`file ${f.name}`, async () => { await openFile(f); await detectSingle(); });
   });
   $("rounds-file").addEventListener("change", () => {
-    const f = $("rounds-file").files[0];
-    if (f) run(`rounds ${f.name}`, () => openRounds(f));
+    const fs = [...$("rounds-file").files];
+    if (fs.length) run(`rounds ${fs.map((f) => f.name).join(", ")}`, () => openRounds(fs));
   });
   $("round-prev").addEventListener("click", () => run("round", () => showRoundStep(state.rounds.at - 1)));
   $("round-next").addEventListener("click", () => run("round", () => showRoundStep(state.rounds.at + 1)));
