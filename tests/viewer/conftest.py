@@ -52,9 +52,13 @@ def browser() -> Iterator[Any]:
 def page(browser: Any, viewer_server: Server) -> Iterator[tuple[Any, PageLog]]:
     context = browser.new_context(viewport={"width": 1200, "height": 760},
                                   accept_downloads=True)
-    pg = context.new_page()
     log = PageLog()
-    pg.on("request", lambda r: log.requests.append(r.url))
+    # Every request of the context (pages and workers) is recorded; one for another
+    # origin is also refused, so a test never reaches outside even when it fails.
+    context.on("request", lambda r: log.requests.append(r.url))
+    context.route(lambda url: not url.startswith(viewer_server.url + "/"),
+                  lambda route: route.abort("blockedbyclient"))
+    pg = context.new_page()
     pg.on("console", lambda m: log.errors.append(f"console: {m.text}")
           if m.type == "error" else None)
     pg.on("pageerror", lambda e: log.errors.append(f"page error: {e}"))

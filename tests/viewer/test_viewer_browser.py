@@ -146,6 +146,14 @@ def test_other_examples_open(page: tuple[Any, PageLog], viewer_server: Any, name
         screenshot(pg, "viewer-example-packed-6views", tmp_path)
 
 
+def test_unknown_example_says_so(page: tuple[Any, PageLog], viewer_server: Any) -> None:
+    pg, log = page
+    pg.goto(f"{viewer_server.url}/viewer?example=nope")
+    pg.wait_for_function("() => vgigaViewer.status === 'error'", timeout=TIMEOUT_MS)
+    assert 'no example "nope" (known: pile, packed, packed-6views)' in pg.inner_text("#status")
+    assert not log.errors
+
+
 def test_picking_a_grasp_highlights_it(page: tuple[Any, PageLog], viewer_server: Any) -> None:
     pg, log = page
     open_viewer(pg, log, viewer_server, "?example=packed&max_grasps=8")
@@ -159,6 +167,13 @@ def test_picking_a_grasp_highlights_it(page: tuple[Any, PageLog], viewer_server:
     assert f"{g['pose']['position']['x']:.4f}" in info
     after = pg.evaluate("() => vgigaViewer.views[0].canvas.toDataURL()")
     assert after != before, "the highlight drew nothing"
+    # A click on a gripper in 3D picks a grasp too (the one in front at that pixel).
+    x, y = pg.evaluate("() => vgigaViewer.views[0].fingerOnScreen(5)")
+    box = pg.locator(".view canvas").first.bounding_box()
+    pg.mouse.click(box["x"] + x, box["y"] + y)
+    picked = pg.evaluate("() => vgigaViewer.views[0].picked")
+    assert picked != 2 and picked >= 0
+    assert "picked" in (pg.locator(".view tbody tr").nth(picked).get_attribute("class") or "")
     assert not log.errors
 
 
@@ -284,3 +299,4 @@ def test_downloaded_request_replays(page: tuple[Any, PageLog], viewer_server: An
     assert same_grasps(r.json()["grasps"], files["response"]["grasps"])
     assert r.json()["model"] == files["response"]["model"]
     assert not log.errors
+

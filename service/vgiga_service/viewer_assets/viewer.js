@@ -493,6 +493,15 @@ class View {
     if (this.onPick) this.onPick(n);
   }
 
+  /** Canvas pixel (CSS px) of the middle of grasp n's first finger. */
+  fingerOnScreen(n) {
+    const g = this.response.grasps[n];
+    const w = g.width == null ? MAX_OPENING : g.width;
+    const p = new Vector3(0, w / 2 + 0.002, FINGER_DEPTH / 2).applyMatrix4(grasp_matrix(g))
+      .project(this.camera);
+    return [(p.x + 1) / 2 * this.canvas.clientWidth, (1 - p.y) / 2 * this.canvas.clientHeight];
+  }
+
   pickAt(ev) {
     if (!this.gripperMesh || !this.groups.grasps.visible) return;
     const r = this.canvas.getBoundingClientRect();
