@@ -35,7 +35,7 @@ EXAMPLES = {
 def build(name: str, kind: str, seed: int, views: str, about: str, work: Path) -> dict:
     out = work / name
     command = ["vgiga", "scene", "--kind", kind, "--seed", str(seed), "--views", views]
-    subprocess.run([sys.executable, "-m", "vgiga.cli", *command[1:], "--out", str(out)],
+    subprocess.run([sys.executable, "-m", "vgiga_cli", *command[1:], "--out", str(out)],
                    check=True, stdout=subprocess.DEVNULL)
     spec = json.loads((out / "scene.json").read_text())
     raw = (out / "tsdf.npy").read_bytes()

@@ -320,6 +320,13 @@ def write_report(out: Path, merge: Sequence[Path] = ()) -> Path:
     fig = figure_grid(snapshots, out / "grasps.png") if snapshots else None
     if fig is not None:
         parts.append(f"## Returned grasps (Fig. 5 style)\n\n![grasps]({fig.name})\n")
+    rounds = sorted((out / "viewer").glob("*/*.json"))
+    if rounds:
+        parts.append(
+            f"## Step through the rounds\n\n{len(rounds)} round files under `viewer/` (per "
+            "detect step: the volume sent, every grasp returned, the one executed and its "
+            "outcome). Open the server's `/viewer` and choose them under *Evaluation rounds* "
+            f"(docs/viewer.md); e.g. `{rounds[0].relative_to(out)}`.\n")
     div_path = out / "diversity.json"
     if div_path.exists():
         div = json.loads(div_path.read_text())

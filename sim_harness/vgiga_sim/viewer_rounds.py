@@ -25,6 +25,16 @@ from typing import Any
 import numpy as np
 
 FORMAT = "vgiga-viewer-rounds/1"
+SUFFIX = ".json"
+
+
+def round_file_name(seed: int, round_id: int) -> str:
+    """The round's viewer file name, as it travels with the round's figure snapshots."""
+    return f"{seed}-{round_id}{SUFFIX}"
+
+
+def is_round_file(name: str) -> bool:
+    return name.endswith(SUFFIX)
 
 
 def grid_entry(volume: np.ndarray) -> dict[str, Any]:

@@ -300,3 +300,52 @@ def test_downloaded_request_replays(page: tuple[Any, PageLog], viewer_server: An
     assert r.json()["model"] == files["response"]["model"]
     assert not log.errors
 
+
+def test_evaluation_rounds_step_through(page: tuple[Any, PageLog], viewer_server: Any,
+                                        tmp_path: Path) -> None:
+    """`vgiga evaluate` writes a round file per round beside report.md; the page opens it
+    and steps through what each detect saw, returned and executed."""
+    import subprocess
+    import sys
+
+    from vgiga_sim.viewer_rounds import grid_from_entry
+
+    out = tmp_path / "eval"
+    subprocess.run([sys.executable, "-m", "vgiga_cli", "evaluate", "--server",
+                    viewer_server.url, "--scene", "packed", "--num-objects", "2", "--rounds",
+                    "1", "--seeds", "0", "--figure-steps", "0", "--no-progress", "--out",
+                    str(out)], check=True, capture_output=True, timeout=600)
+    assert (out / "report.md").is_file()
+    (path,) = sorted((out / "viewer").glob("*/*.json"))
+    doc = json.loads(path.read_text())
+    rec = json.loads(next((out / "rounds").glob("*/0-0.json")).read_text())
+    (rnd,) = doc["rounds"]
+    executed = [s for s in rnd["steps"] if s["executed"] is not None]
+    assert len(executed) == rec["attempts"] > 0
+    for s, r in zip(executed, rec["steps"], strict=True):
+        # The executed grasp is the one the round record says was executed.
+        g = s["grasps"][s["executed"]]
+        assert math.isclose(g["quality"], r["quality"], rel_tol=1e-6)
+        assert s["outcome"] == ("success" if r["success"] else r["outcome"])
+        assert grid_from_entry(s["tsdf"]).shape == (40, 40, 40)
+    pg, log = page
+    open_viewer(pg, log, viewer_server, "")
+    pg.set_input_files("#rounds-file", str(path))
+    pg.wait_for_function("() => vgigaViewer.mode === 'rounds' && vgigaViewer.status !== 'busy'",
+                         timeout=TIMEOUT_MS)
+    wait_done(pg, log)
+    assert pg.locator("#round-step option").count() == len(rnd["steps"])
+    for n, s in enumerate(rnd["steps"]):
+        if n:
+            pg.click("#round-next")
+            pg.wait_for_function(f"() => vgigaViewer.rounds.at === {n} && "
+                                 "vgigaViewer.status !== 'busy'", timeout=TIMEOUT_MS)
+            wait_done(pg, log)
+        (v,) = drawn(pg)
+        assert v["grippers"] == len(s["grasps"]) and v["coverage"] > 0.03
+        want = -1 if s["executed"] is None else s["executed"]
+        assert pg.evaluate("() => vgigaViewer.views[0].picked") == want
+        assert s["outcome"] in pg.inner_text("#round-info")
+        observed = int((grid_from_entry(s["tsdf"]) > 0).sum())
+        assert pg.evaluate("() => vgigaViewer.volume.observed") == observed
+    screenshot(pg, "viewer-rounds", tmp_path)

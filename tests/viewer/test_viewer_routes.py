@@ -95,7 +95,7 @@ def test_viewer_switch_setting() -> None:
     assert Settings.from_env({"VGIGA_VIEWER": "on"}).viewer is True
     with pytest.raises(ValueError, match="VGIGA_VIEWER='maybe' is not a switch"):
         Settings.from_env({"VGIGA_VIEWER": "maybe"})
-    out = subprocess.run([sys.executable, "-m", "vgiga.cli", "serve", "--help"],
+    out = subprocess.run([sys.executable, "-m", "vgiga_cli", "serve", "--help"],
                          capture_output=True, text=True, check=True).stdout
     assert "--no-viewer" in out
 

@@ -27,6 +27,9 @@ a rename, the two logs are appended one whole finished round at a time:
                              finish and rewritten in (model, seed, round) order at the end
   failures.jsonl             rounds that could not finish (server down or erroring)
   figures/<model>/*.npz      off-screen renders with every returned grasp, for a few steps
+  viewer/<model>/<seed>-<round>.json   per detect step the volume sent, every grasp
+                             returned, the one executed and its outcome: open it in the
+                             server's /viewer (vgiga_sim.viewer_rounds; ~40 kB a step)
   summary.json, table.md, report.md (+ PNGs)
 
 Frames and units: world frame of `vgiga_proto.grid` (metres, z up, quaternions x, y, z, w);

@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from vgiga_sim import viewer_rounds
 from vgiga_sim.evaluate.settings import PROTOCOL_KEYS, EvalConfig, EvaluationError, ModelRef
 from vgiga_sim.files import atomic_write
 
@@ -116,7 +117,8 @@ def check_round_version(path: Path, model: ModelRef, out: Path) -> None:
 def store_round(out: Path, rec: dict[str, Any], snapshots: dict[str, bytes]) -> None:
     """Keep a finished round: its pictures, its file (what a rerun skips on), the logs."""
     for name, data in snapshots.items():
-        atomic_write(out / "figures" / rec["model"] / name, data)
+        folder = "viewer" if viewer_rounds.is_round_file(name) else "figures"
+        atomic_write(out / folder / rec["model"] / name, data)
     atomic_write(round_path(out, rec["model"], rec["seed"], rec["round"]), json.dumps(rec))
     append_lines(out / "grasps.jsonl", grasp_log_lines(rec))
     csv_path = out / "rounds.csv"

@@ -15,7 +15,7 @@ from tqdm import tqdm
 
 from vgiga_client import Client
 from vgiga_proto.grid import MAX_OPENING
-from vgiga_sim import camera, metrics, noise, tsdf
+from vgiga_sim import camera, metrics, noise, tsdf, viewer_rounds
 from vgiga_sim.evaluate.server import RETRYABLE, retry_call
 from vgiga_sim.evaluate.settings import (
     EvalConfig,
@@ -107,6 +107,7 @@ class RoundRunner:
         retries: list[dict[str, Any]] = []
         requests: list[dict[str, Any]] = []
         snapshots: dict[str, bytes] = {}
+        views: list[dict[str, Any]] = []  # what the viewer steps through
         successes = 0
         # Every success removes an object and failures come at most `limit` in a row, so
         # a round has at most objects * (limit + 1) attempts; the cap only guards a
@@ -145,6 +146,8 @@ class RoundRunner:
                              "num_grasps": len(resp.grasps), "model_version": resp.model.version,
                              "model_digest": resp.model.digest})
             if not resp.grasps:
+                views.append(viewer_rounds.step_entry(step, volume, resp, None,
+                                                      "no grasp returned"))
                 if snap:
                     snapshots[f"{seed}-{round_id}-{step}.npz"] = self._snapshot(
                         seed, round_id, step, rgb, resp, "no grasp returned")
@@ -158,6 +161,8 @@ class RoundRunner:
             success = bool(outcome.success)
             successes += int(success)
             rule.record(success)
+            views.append(viewer_rounds.step_entry(step, volume, resp, 0,
+                                                  outcome.reason.name.lower()))
             steps.append({
                 "step": step,
                 "position": [float(v) for v in g.position],
@@ -181,14 +186,19 @@ class RoundRunner:
             if snap:
                 snapshots[f"{seed}-{round_id}-{step}.npz"] = self._snapshot(
                     seed, round_id, step, rgb, resp, outcome.reason.name.lower())
-        return {
+        rec = {
             "model": model.label, "model_name": model.name, "pinned_version": model.version,
             "seed": seed, "round": round_id, "scene_seed": s_seed,
             "scene": json.loads(spec.to_json()), "objects": objects,
             "attempts": len(steps), "successes": successes, "end": end, "steps": steps,
             "requests": requests, "retries": retries, "seconds": time.perf_counter() - t_start,
             "phases_s": phases,
-        }, snapshots
+        }
+        version = requests[-1]["model_version"] if requests else model.version
+        snapshots[viewer_rounds.round_file_name(seed, round_id)] = viewer_rounds.round_document(
+            rec, views, cfg.scene, [viewer_rounds.camera_entry(self.extrinsic, self.intrinsic)],
+            cfg.detect_options(), version)
+        return rec, snapshots
 
     def _snapshot(self, seed: int, round_id: int, step: int, rgb: np.ndarray, resp: Any,
                   outcome: str) -> bytes:
