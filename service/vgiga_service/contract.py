@@ -42,7 +42,7 @@ _REQUEST_ID = re.compile(r"^[A-Za-z0-9._:\-]{1,128}$")
 @contextmanager
 def fields_checked() -> Iterator[None]:
     """A `FieldError` raised inside is the service's 422 / INVALID_ARGUMENT naming the
-    field, with the same message."""
+    field, with the same message (a `with` block, or a decorator: `@fields_checked()`)."""
     try:
         yield
     except FieldError as exc:
@@ -134,6 +134,7 @@ def parse_json(data: bytes, what: str = "the body") -> Any:
 # --- REST JSON ------------------------------------------------------------------------
 
 
+@fields_checked()
 def request_from_json(body: Any) -> DetectRequest:
     """A parsed JSON body: {"tsdf": {"shape", "dtype", "data" (base64)}, ...fields}."""
     if not isinstance(body, dict):
@@ -158,6 +159,7 @@ def request_from_json(body: Any) -> DetectRequest:
     return build_request(request.grid_from_bytes(data), fields)
 
 
+@fields_checked()
 def request_from_raw(body: bytes, content_type: str, query: Mapping[str, str]) -> DetectRequest:
     """A raw body (application/octet-stream or application/x-npy) plus query fields."""
     fields = parse_fields(query, from_text=True)
@@ -191,8 +193,8 @@ def _timing(out: DetectOutcome) -> dict[str, float]:
 def outcome_to_json(out: DetectOutcome) -> dict:
     """The REST response body."""
     body: dict[str, Any] = {
-        "grasps": [{"pose": {"position": dict(zip("xyz", p, strict=True)),
-                             "orientation": dict(zip("xyzw", o, strict=True))},
+        "grasps": [{"pose": {"position": {"x": p[0], "y": p[1], "z": p[2]},
+                             "orientation": {"x": o[0], "y": o[1], "z": o[2], "w": o[3]}},
                     "width": w, "quality": q, "center": c, "sample": s}
                    for p, o, w, q, c, s in _rows(out.result)],
         "model": {"name": out.model.name, "version": out.model.version,
@@ -212,6 +214,7 @@ def outcome_to_json(out: DetectOutcome) -> dict:
 # --- gRPC (vgiga.v1) ------------------------------------------------------------------
 
 
+@fields_checked()
 def request_from_proto(msg: vgiga_pb2.DetectRequest) -> DetectRequest:
     """A `vgiga.v1.DetectRequest`; proto3 `optional` tells an absent field from a zero."""
     raw: dict[str, Any] = {}

@@ -129,7 +129,6 @@ class _Guarded:
             self.service.metrics.count("grpc", route, status.name,
                                        model.name if model else "", model.version if model else "")
 
-
     async def detect(self, name: str, context: grpc.aio.ServicerContext,
                      request_id: str | None, decode: Callable[[], DetectRequest],
                      encode: Callable[[DetectOutcome], Any]) -> Any:

@@ -35,6 +35,7 @@ from vgiga_service.contract import (
     DetectOutcome,
     DetectRequest,
     build_request,
+    fields_checked,
     parse_fields,
     parse_json,
     parse_version,
@@ -74,6 +75,7 @@ def _nbytes(datatype: Any, shape: list[Any], where: str) -> int:
     return math.prod(shape) * np.dtype(DTYPES[datatype]).itemsize
 
 
+@fields_checked()
 def tensor_from_bytes(name: str, datatype: str, shape: list[int], data: bytes) -> OipTensor:
     where = f"inputs[{name}]"
     want = _nbytes(datatype, shape, where)
@@ -98,6 +100,7 @@ def tensor_from_list(name: str, datatype: str, shape: list[int], data: Any) -> O
     return OipTensor(name, datatype, shape, arr.astype(DTYPES[datatype]))
 
 
+@fields_checked()
 def request_from_tensors(tensors: list[OipTensor], parameters: Mapping[str, Any],
                          model: str, version: str | None) -> DetectRequest:
     """Map OIP inputs and parameters onto the detect contract."""
