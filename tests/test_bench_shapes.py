@@ -31,9 +31,9 @@ def test_each_shape_is_built_with_its_overrides_and_timed_beside_the_reference()
 def test_a_malformed_or_invalid_shape_is_an_error_that_names_it() -> None:
     for shape, said in (("nolabel", "expected LABEL=KEY=VALUE"),
                         ("a=n_blocks", "--shape a: --set 'n_blocks': expected KEY=VALUE"),
-                        ("a=n_blocks=three", "ModelConfig.n_blocks: expected an integer"),
-                        ("a=colour=1", "--shape a: ModelConfig: unknown key(s) ['colour']"),
-                        ("a=latent_block=9", "--shape a: ModelConfig.latent_block must be in")):
+                        ("a=n_blocks=three", "VgigaCvaeConfig.n_blocks: expected an integer"),
+                        ("a=colour=1", "--shape a: VgigaCvaeConfig: unknown key(s) ['colour']"),
+                        ("a=latent_block=9", "--shape a: VgigaCvaeConfig.latent_block must be in")):
         res = _run("--shape", shape)
         assert res.returncode == 2, (shape, res.stdout)
         assert said in res.stderr, (shape, res.stderr[-500:])

@@ -75,3 +75,37 @@ def test_a_missing_component_package_drops_only_its_commands(monkeypatch) -> Non
     monkeypatch.setattr(cli, "command_sources", lambda: [
         ("gone", "vgiga_not_installed.commands:register"), ("core", "vgiga.commands:register")])
     assert list(_subcommands(cli.build_parser())) == ["train", "export", "calibrate"]
+
+
+def test_train_help_lists_the_model_config_keys_from_the_config_classes() -> None:
+    """`vgiga train --help` lists every key `--set` takes, generated from the dataclass
+    fields of each model's config class, with each model's default."""
+    import dataclasses
+    import json
+
+    from vgiga.config import MODEL_CONFIGS
+
+    text = _subcommands(cli.build_parser())["train"].format_help()
+    listing = text.split("model config keys (--set KEY=VALUE)", 1)[1]
+    shown = dict(re.findall(r"^  (\w+) \(.*?\) = (.*?): ", listing, flags=re.MULTILINE))
+    keys = list(dict.fromkeys(f.name for cls in MODEL_CONFIGS.values()
+                              for f in dataclasses.fields(cls) if f.name != "name"))
+    assert list(shown) == keys
+    for key, text in shown.items():
+        if " (" in text:  # "DEFAULT (MODEL, ...); DEFAULT (MODEL, ...)"
+            defaults = {m: value for part in text.split("; ")
+                        for value, models in [re.fullmatch(r"(.*) \((.*)\)", part).groups()]
+                        for m in models.split(", ")}
+        else:  # one default, every model
+            defaults = dict.fromkeys(MODEL_CONFIGS, text)
+        assert defaults == {m: json.dumps(f.default) for m, cls in MODEL_CONFIGS.items()
+                            for f in dataclasses.fields(cls) if f.name == key}, key
+
+
+def test_set_refuses_a_key_the_model_does_not_have(tmp_path, capsys) -> None:
+    argv = ["train", "--dataset", str(tmp_path / "none"), "--model", "giga",
+            "--out", str(tmp_path / "run"), "--set", "latent_dim=16"]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert "GigaConfig: unknown key(s) ['latent_dim']" in err
+    assert not (tmp_path / "run").exists()

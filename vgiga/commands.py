@@ -3,7 +3,20 @@
 from __future__ import annotations
 
 import argparse
+import textwrap
 from collections.abc import Callable
+
+from vgiga.config import MODEL_CONFIGS, model_config_keys
+
+
+class _KeepLines(argparse.ArgumentDefaultsHelpFormatter):
+    """Wraps each line of a description or epilog by itself (the key listing of
+    `vgiga train --help` keeps one key a line)."""
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        return "\n".join(textwrap.fill(line, width, initial_indent=indent,
+                                        subsequent_indent=indent + "    ")
+                          for line in text.splitlines())
 
 
 def register(add: Callable[..., argparse.ArgumentParser]) -> None:
@@ -13,7 +26,8 @@ def register(add: Callable[..., argparse.ArgumentParser]) -> None:
         help="train a registered model (giga, vgiga, vgiga-cvae) on a dataset directory",
     )
     p.add_argument("--dataset", required=True, help="dataset directory (docs/dataset_format.md)")
-    p.add_argument("--model", required=True, help="registered model name")
+    p.add_argument("--model", required=True,
+                   help=f"registered model name: {', '.join(sorted(MODEL_CONFIGS))}")
     p.add_argument("--out", required=True, help="run directory (checkpoints, metrics, curves)")
     p.add_argument("--epochs", type=int, default=None, help="epochs (default 10)")
     p.add_argument("--resume", action="store_true",
@@ -54,7 +68,12 @@ def register(add: Callable[..., argparse.ArgumentParser]) -> None:
     p.add_argument("--teacher-weight", type=float, default=None,
                    help="weight of the distillation term (default 1)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="model config override, e.g. --set kl_weight=0.01 (repeatable)")
+                   help="model config override, e.g. --set kl_weight=0.01 (repeatable; "
+                        "VALUE in JSON; the keys are listed below, a key the model does "
+                        "not have is refused)")
+    p.formatter_class = _KeepLines
+    p.epilog = "\n".join(["model config keys (--set KEY=VALUE), type = default (models):",
+                          *("  " + line for line in model_config_keys())])
 
     e = add(
         "export", handler="vgiga.checkpoint:export_command", extra="core",

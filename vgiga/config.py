@@ -8,6 +8,7 @@ Unknown keys fail loudly, and so does a value of the wrong type.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import types
 import typing
@@ -73,6 +74,10 @@ def from_dict(cls: type[T], data: Any) -> T:
     """Build dataclass `cls` from `data`, rejecting unknown keys and wrong types."""
     if not isinstance(data, dict):
         raise ConfigError(f"{cls.__name__}: expected a JSON object, got {type(data).__name__}")
+    config_for = getattr(cls, "config_for", None)
+    if config_for is not None:  # a model config: the class of the model it names
+        cls = config_for(data)
+        data = _drop_unused_keys(cls, data)
     hints = typing.get_type_hints(cls)
     known = {f.name for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(data) - known)
@@ -104,50 +109,165 @@ def json_ready(value: Any) -> Any:
     return value
 
 
+def _help(text: str) -> dict[str, str]:
+    """Field metadata: the line `vgiga train --help` shows for a model config key."""
+    return {"help": text}
+
+
 @dataclass(frozen=True)
 class ModelConfig:
-    """Shapes and loss weights of one registered model (see `vgiga.models`).
+    """What every registered model has (see `vgiga.models`): the encoder, GIGA's
+    tri-plane ConvONet, and ConvONet local decoders for occupancy, quality and width,
+    with their loss weights.
 
-    The encoder is GIGA's tri-plane ConvONet (facts §4.3-4.4); decoders are ConvONet
-    local decoders (facts §4.6). Fields a model does not use keep their defaults and are
-    ignored by it (e.g. `latent_dim` for `giga`).
+    Each model has its own subclass, chosen by `name` (`MODEL_CONFIGS`); building
+    `ModelConfig` from a dict (`from_dict`) picks it, so a key the model does not have
+    fails like any unknown key.
     """
 
-    name: str = "vgiga"
-    c_dim: int = 32  # feature channels per plane
-    unet_depth: int = 3
-    unet_start_filters: int = 32
-    shared_unet: bool = True  # one 2D U-Net for all three planes (GIGA's code) or three
-    hidden: int = 32  # decoder width
-    n_blocks: int = 5  # decoder residual blocks
-    latent_dim: int = 64  # VAE latent size (paper default 64)
-    # the grasp decoder's block before which z enters (0: at its input); the blocks before
-    # it see the centre only and run once per centre at inference, not once per sample
-    latent_block: int = 0
-    kl_weight: float = 0.1  # w in the paper's loss
-    train_samples: int = 10  # n latent samples per centre during training (paper: 10)
-    width_weight: float = 0.01  # weight of the squared width error in voxel units (facts §5.2)
-    occ_weight: float = 1.0
-    predict_width: bool = True
-    prior: typing.Literal["standard", "learned"] = "learned"  # vgiga-cvae only
-    # vgiga-cvae only: prior samples per grasp point trained as inference uses them (rotation
-    # pulled to the nearest successful yaw, quality against the yaw they land on; 0 = off)
-    prior_quality_samples: int = 4
+    name: str = field(default="", metadata=_help("registered model name"))
+    c_dim: int = field(default=32, metadata=_help("feature channels per plane"))
+    unet_depth: int = field(default=3, metadata=_help("2D U-Net depth"))
+    unet_start_filters: int = field(default=32, metadata=_help("2D U-Net start filters"))
+    shared_unet: bool = field(default=True, metadata=_help(
+        "one 2D U-Net for all three planes (GIGA's code) or three"))
+    hidden: int = field(default=32, metadata=_help("decoder width"))
+    n_blocks: int = field(default=5, metadata=_help("decoder residual blocks"))
+    width_weight: float = field(default=0.01, metadata=_help(
+        "weight of the squared width error, in voxel units"))
+    occ_weight: float = field(default=1.0, metadata=_help("weight of the occupancy loss"))
+    predict_width: bool = field(default=True, metadata=_help("decode the gripper width"))
+
+    @classmethod
+    def config_for(cls, data: dict[str, Any]) -> type[ModelConfig]:
+        """The config class of the model `data["name"]` names (a subclass of `cls`)."""
+        name = data.get("name")
+        chosen = MODEL_CONFIGS.get(name) if isinstance(name, str) else None
+        if chosen is None:
+            raise ConfigError(f"{cls.__name__}: 'name' must be one of "
+                              f"{sorted(MODEL_CONFIGS)}, got {name!r}")
+        if not issubclass(chosen, cls):
+            raise ConfigError(f"{cls.__name__}: model {name!r} has a {chosen.__name__}")
+        return chosen
 
     def validate(self) -> None:
-        for key in ("c_dim", "unet_depth", "unet_start_filters", "hidden", "n_blocks",
-                    "latent_dim", "train_samples"):
+        cls_name = type(self).__name__
+        if MODEL_CONFIGS.get(self.name) is not type(self):
+            raise ConfigError(f"{cls_name}.name must be one of the models it configures, "
+                              f"got {self.name!r}")
+        for key in ("c_dim", "unet_depth", "unet_start_filters", "hidden", "n_blocks"):
             if getattr(self, key) < 1:
-                raise ConfigError(f"ModelConfig.{key} must be >= 1, got {getattr(self, key)}")
-        if not 0 <= self.latent_block < self.n_blocks:
-            raise ConfigError(f"ModelConfig.latent_block must be in [0, n_blocks - 1 = "
-                              f"{self.n_blocks - 1}], got {self.latent_block}")
-        if self.prior_quality_samples < 0:
-            raise ConfigError("ModelConfig.prior_quality_samples must be >= 0, got "
-                              f"{self.prior_quality_samples}")
-        for key in ("kl_weight", "width_weight", "occ_weight"):
+                raise ConfigError(f"{cls_name}.{key} must be >= 1, got {getattr(self, key)}")
+        for key in ("width_weight", "occ_weight"):
             if getattr(self, key) < 0:
-                raise ConfigError(f"ModelConfig.{key} must be >= 0, got {getattr(self, key)}")
+                raise ConfigError(f"{cls_name}.{key} must be >= 0, got {getattr(self, key)}")
+
+
+@dataclass(frozen=True)
+class GigaConfig(ModelConfig):
+    """`giga`: GIGA, one quality, rotation and width per grasp centre."""
+
+    name: str = "giga"
+
+
+@dataclass(frozen=True)
+class LatentModelConfig(ModelConfig):
+    """The models that decode grasps from a latent sample z (`vgiga`, `vgiga-cvae`)."""
+
+    latent_dim: int = field(default=64, metadata=_help("latent size (paper default 64)"))
+    # the blocks before it see the centre only and run once per centre at inference, not
+    # once per sample
+    latent_block: int = field(default=0, metadata=_help(
+        "the grasp decoder's block before which z enters (0: at its input)"))
+    kl_weight: float = field(default=0.1, metadata=_help("w of the KL term in the loss"))
+    train_samples: int = field(default=10, metadata=_help(
+        "latent samples per centre during training (paper: 10)"))
+
+    def validate(self) -> None:
+        super().validate()
+        cls_name = type(self).__name__
+        for key in ("latent_dim", "train_samples"):
+            if getattr(self, key) < 1:
+                raise ConfigError(f"{cls_name}.{key} must be >= 1, got {getattr(self, key)}")
+        if not 0 <= self.latent_block < self.n_blocks:
+            raise ConfigError(f"{cls_name}.latent_block must be in [0, n_blocks - 1 = "
+                              f"{self.n_blocks - 1}], got {self.latent_block}")
+        if self.kl_weight < 0:
+            raise ConfigError(f"{cls_name}.kl_weight must be >= 0, got {self.kl_weight}")
+
+
+@dataclass(frozen=True)
+class VgigaConfig(LatentModelConfig):
+    """`vgiga`: the paper's conditional VAE over the rotation, no width."""
+
+    name: str = "vgiga"
+    predict_width: bool = False
+
+
+@dataclass(frozen=True)
+class VgigaCvaeConfig(LatentModelConfig):
+    """`vgiga-cvae`: the conditional VAE trained on every tried yaw of a grasp point."""
+
+    name: str = "vgiga-cvae"
+    # w = 0.01, not the paper's 0.1: at 0.1 the posterior collapsed in our runs (see the
+    # model's class in vgiga.models)
+    kl_weight: float = field(default=0.01, metadata=_help("w of the KL term in the loss"))
+    prior: typing.Literal["standard", "learned"] = field(default="learned", metadata=_help(
+        "the latent prior: N(0, I) or learned from the centre's features"))
+    # prior samples per grasp point trained as inference uses them (rotation pulled to the
+    # nearest successful yaw, quality against the yaw they land on)
+    prior_quality_samples: int = field(default=4, metadata=_help(
+        "prior samples per grasp point trained as inference draws them (0 = off)"))
+
+    def validate(self) -> None:
+        super().validate()
+        if self.prior_quality_samples < 0:
+            raise ConfigError("VgigaCvaeConfig.prior_quality_samples must be >= 0, got "
+                              f"{self.prior_quality_samples}")
+
+
+# The config class of each registered model, by its name.
+MODEL_CONFIGS: dict[str, type[ModelConfig]] = {
+    "giga": GigaConfig, "vgiga": VgigaConfig, "vgiga-cvae": VgigaCvaeConfig}
+
+# Checkpoints and runs written while the three models shared one config class hold every
+# key of it, with its defaults where a model did not use the key. Reading those, a key the
+# model's class lacks is dropped when it holds that old default; any other value fails.
+UNUSED_KEY_DEFAULTS: dict[str, Any] = {
+    "latent_dim": 64, "latent_block": 0, "kl_weight": 0.1, "train_samples": 10,
+    "prior": "learned", "prior_quality_samples": 4}
+
+
+def _drop_unused_keys(cls: type[ModelConfig], data: dict[str, Any]) -> dict[str, Any]:
+    own = {f.name for f in dataclasses.fields(cls)}
+    return {k: v for k, v in data.items()
+            if k in own or k not in UNUSED_KEY_DEFAULTS or v != UNUSED_KEY_DEFAULTS[k]}
+
+
+def model_config_keys() -> list[str]:
+    """`vgiga train --help`'s listing of the model config keys (`--set KEY=VALUE`): one
+    line per key, with its type, default per model and help, from the dataclass fields of
+    every model's config class."""
+    models = sorted(MODEL_CONFIGS)
+    by_model = {m: {f.name: f for f in dataclasses.fields(MODEL_CONFIGS[m])} for m in models}
+    keys = list(dict.fromkeys(k for m in models for k in by_model[m] if k != "name"))
+    lines = []
+    for key in keys:
+        have = [m for m in models if key in by_model[m]]
+        hint = typing.get_type_hints(MODEL_CONFIGS[have[0]])[key]
+        kind = (" | ".join(json.dumps(a) for a in typing.get_args(hint))
+                if typing.get_origin(hint) is typing.Literal else hint.__name__)
+        groups: dict[str, list[str]] = {}
+        for m in have:
+            groups.setdefault(json.dumps(by_model[m][key].default), []).append(m)
+        if len(groups) == 1 and len(have) == len(models):
+            defaults = next(iter(groups))
+        else:
+            defaults = "; ".join(f"{d} ({', '.join(ms)})" for d, ms in groups.items())
+        text = next((by_model[m][key].metadata["help"] for m in have
+                     if "help" in by_model[m][key].metadata), "")
+        lines.append(f"{key} ({kind}) = {defaults}: {text}")
+    return lines
 
 
 @dataclass(frozen=True)
@@ -195,7 +315,7 @@ class TrainConfig:
     """One training run (`vgiga train`). Defaults from facts §5.3."""
 
     dataset: str = ""
-    model: ModelConfig = field(default_factory=ModelConfig)
+    model: ModelConfig = field(default_factory=VgigaConfig)
     epochs: int = 10
     batch_size: int = 32
     lr: float = 2e-4

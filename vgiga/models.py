@@ -24,7 +24,15 @@ import torch
 import torch.nn.functional as F  # noqa: N812 (the PyTorch idiom)
 from torch import nn
 
-from vgiga.config import ModelConfig
+from vgiga.config import (
+    MODEL_CONFIGS,
+    ConfigError,
+    GigaConfig,
+    LatentModelConfig,
+    ModelConfig,
+    VgigaConfig,
+    VgigaCvaeConfig,
+)
 from vgiga.networks import LocalDecoder, TriPlaneEncoder, sample_planes
 from vgiga.rotations import rotation_loss, symmetric_rotation_features
 from vgiga_proto import grid
@@ -82,7 +90,7 @@ ENCODER_NOTES = (
 def shape_departures(cfg: ModelConfig) -> list[str]:
     """Model-card lines for shapes that differ from GIGA's (facts §4) and the paper's
     defaults, which the registered defaults follow."""
-    base = ModelConfig()
+    base = type(cfg)()
     out = []
     if cfg.unet_start_filters != base.unet_start_filters:
         out.append(f"U-Net start filters {cfg.unet_start_filters} (GIGA: "
@@ -90,6 +98,8 @@ def shape_departures(cfg: ModelConfig) -> list[str]:
                    "target (docs/model_core.md, 'Fast shapes').")
     if cfg.n_blocks != base.n_blocks:
         out.append(f"Decoders of {cfg.n_blocks} residual blocks (GIGA: {base.n_blocks}).")
+    if not isinstance(cfg, LatentModelConfig) or not isinstance(base, LatentModelConfig):
+        return out
     if cfg.latent_dim != base.latent_dim:
         out.append(f"Latent size {cfg.latent_dim} (paper default: {base.latent_dim}).")
     if cfg.latent_block > 0:
@@ -101,6 +111,10 @@ def shape_departures(cfg: ModelConfig) -> list[str]:
 
 
 def register(cls: type[GraspModel]) -> type[GraspModel]:
+    """Add a model class; its config class is `MODEL_CONFIGS[cls.registry_name]`."""
+    if MODEL_CONFIGS.get(cls.registry_name) is not cls.config_class:
+        raise TypeError(f"{cls.__name__}: vgiga.config.MODEL_CONFIGS[{cls.registry_name!r}] "
+                        f"must be its config_class {cls.config_class.__name__}")
     MODELS[cls.registry_name] = cls
     return cls
 
@@ -120,8 +134,12 @@ def model_class(name: str) -> type[GraspModel]:
 
 def default_config(name: str, **overrides: object) -> ModelConfig:
     """The registered model's default config (with `overrides`)."""
-    cls = model_class(name)
-    return dataclasses.replace(ModelConfig(name=name, **cls.config_defaults), **overrides)
+    cls = model_class(name).config_class
+    try:
+        return dataclasses.replace(cls(), **overrides)
+    except TypeError as exc:
+        known = sorted(f.name for f in dataclasses.fields(cls))
+        raise ConfigError(f"{cls.__name__}: {exc}; known keys are {known}") from None
 
 
 def build_model(cfg: ModelConfig) -> GraspModel:
@@ -155,7 +173,7 @@ class GraspModel(nn.Module):
     registry_name: ClassVar[str]
     stochastic: ClassVar[bool]
     multi_label: ClassVar[bool] = False  # trains on every yaw's outcome
-    config_defaults: ClassVar[dict[str, object]] = {}
+    config_class: ClassVar[type[ModelConfig]]
     # Model-card text: where this model departs from the paper / GIGA, and why.
     departures: ClassVar[tuple[str, ...]] = ()
     val_acc_definition: ClassVar[str] = ""
@@ -266,13 +284,13 @@ class Giga(GraspModel):
 
     registry_name = "giga"
     stochastic = False
-    config_defaults: ClassVar[dict[str, object]] = {"predict_width": True}
+    config_class = GigaConfig
     departures = (
         "Width is predicted (GIGA's width head), in units of the 40-voxel grid edge.",
     )
     val_acc_definition = "accuracy of round(q) at the labelled centre vs the label (GIGA)."
 
-    def __init__(self, cfg: ModelConfig) -> None:
+    def __init__(self, cfg: GigaConfig) -> None:
         super().__init__(cfg)
         self.qual_decoder = self._decoder(1)
         self.rot_decoder = self._decoder(4)
@@ -320,8 +338,9 @@ class _LatentGrasp(GraspModel):
     (+ width), and the batched, factored sampling used at inference."""
 
     stochastic = True
+    cfg: LatentModelConfig
 
-    def __init__(self, cfg: ModelConfig) -> None:
+    def __init__(self, cfg: LatentModelConfig) -> None:
         super().__init__(cfg)
         self.out_dim = 5 + int(cfg.predict_width)
         self.grasp_decoder = self._decoder(self.out_dim, z_dim=cfg.latent_dim,
@@ -381,7 +400,7 @@ class VGiga(_LatentGrasp):
     occupancy loss, and w * the closed-form KL to N(0, I)."""
 
     registry_name = "vgiga"
-    config_defaults: ClassVar[dict[str, object]] = {"predict_width": False}
+    config_class = VgigaConfig
     departures = (
         "Rotation output is a 4-d unit quaternion (x, y, z, w) trained with GIGA's "
         "flip-symmetric loss; the paper says 3-d, which no rotation parameterisation that "
@@ -400,7 +419,7 @@ class VGiga(_LatentGrasp):
         "generated grasps', Fig. 3/4)."
     )
 
-    def __init__(self, cfg: ModelConfig) -> None:
+    def __init__(self, cfg: VgigaConfig) -> None:
         super().__init__(cfg)
         self.latent_encoder = self._decoder(2 * cfg.latent_dim)
 
@@ -459,8 +478,7 @@ class VGigaCvae(_LatentGrasp):
     # w = 0.01, not the paper's 0.1: at 0.1 the posterior collapsed in our runs (KL 0.03
     # nats, z unused, rotation loss stuck at the yaw average); at 0.01 z carries the yaw
     # (KL ~3-4 nats, rotation loss 0.11 vs 0.17 at the same budget); docs/model_core.md
-    config_defaults: ClassVar[dict[str, object]] = {"predict_width": True, "prior": "learned",
-                                                    "kl_weight": 0.01}
+    config_class = VgigaCvaeConfig  # kl_weight 0.01 there
     departures = (
         "Beyond the paper: trained on every tried yaw of a grasp point (the multi-label "
         "data the paper names as future work); the training encoder also sees the yaw's "
@@ -480,7 +498,7 @@ class VGigaCvae(_LatentGrasp):
         "succeeded' (samples that land on a failing yaw are meant to score low)."
     )
 
-    def __init__(self, cfg: ModelConfig) -> None:
+    def __init__(self, cfg: VgigaCvaeConfig) -> None:
         super().__init__(cfg)
         self.posterior_encoder = self._decoder(2 * cfg.latent_dim, z_dim=9)
         self.prior_encoder = (self._decoder(2 * cfg.latent_dim)

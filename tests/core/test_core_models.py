@@ -2,14 +2,22 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from vgiga.config import ConfigError, InferenceConfig, ModelConfig, from_dict
+from vgiga.config import (
+    ConfigError,
+    GigaConfig,
+    InferenceConfig,
+    ModelConfig,
+    TrainConfig,
+    VgigaConfig,
+    VgigaCvaeConfig,
+    from_dict,
+    to_dict,
+)
 from vgiga.dataset import PER_GRASP, GraspDataset, SceneGroupDataset, make_item, read_dataset
 from vgiga.inference import centre_mask, centre_points, gather_features
 from vgiga.models import (
@@ -46,17 +54,56 @@ def test_registry_lists_the_three_models_and_rejects_unknown_names():
 def test_config_rejects_unknown_keys_and_wrong_types():
     with pytest.raises(ConfigError, match="unknown key"):
         from_dict(ModelConfig, {"name": "vgiga", "latent": 64})
-    with pytest.raises(ConfigError, match="expected an integer"):
-        from_dict(ModelConfig, {"latent_dim": "64"})
+    with pytest.raises(ConfigError, match=r"VgigaConfig\.latent_dim: expected an integer"):
+        from_dict(ModelConfig, {"name": "vgiga", "latent_dim": "64"})
     with pytest.raises(ConfigError, match="one of"):
-        from_dict(ModelConfig, {"prior": "gmm"})
+        from_dict(ModelConfig, {"name": "vgiga-cvae", "prior": "gmm"})
+    with pytest.raises(ConfigError, match=r"'name' must be one of \['giga', 'vgiga', "
+                                          r"'vgiga-cvae'\], got None"):
+        from_dict(ModelConfig, {"c_dim": 8})
+
+
+def test_each_model_has_its_own_config_class_chosen_by_name():
+    """A key only another model has is refused (it would be ignored), naming the keys."""
+    assert type(from_dict(ModelConfig, {"name": "giga"})) is GigaConfig
+    assert type(from_dict(ModelConfig, {"name": "vgiga"})) is VgigaConfig
+    assert type(from_dict(ModelConfig, {"name": "vgiga-cvae"})) is VgigaCvaeConfig
+    assert isinstance(default_config("giga"), GigaConfig)
+    assert default_config("vgiga-cvae").kl_weight == 0.01
+    assert default_config("vgiga").kl_weight == 0.1
+    with pytest.raises(ConfigError, match=r"GigaConfig: unknown key\(s\) \['latent_dim'\]"):
+        from_dict(ModelConfig, {"name": "giga", "latent_dim": 16})
+    with pytest.raises(ConfigError, match=r"VgigaConfig: unknown key\(s\) \['prior'\]"):
+        from_dict(ModelConfig, {"name": "vgiga", "prior": "standard"})
+    with pytest.raises(ConfigError, match=r"GigaConfig: .*latent_dim.*known keys are"):
+        default_config("giga", latent_dim=16)
+    with pytest.raises(ConfigError, match="model 'vgiga' has a VgigaConfig"):
+        from_dict(GigaConfig, {"name": "vgiga"})
+
+
+def test_configs_written_with_the_single_config_class_still_load():
+    """Before each model had its own class, every checkpoint and run held every key,
+    with the old defaults where its model did not use them: those are dropped."""
+    old_giga = {"name": "giga", "c_dim": 32, "latent_dim": 64, "latent_block": 0,
+                "kl_weight": 0.1, "train_samples": 10, "prior": "learned",
+                "prior_quality_samples": 4, "predict_width": True}
+    assert from_dict(ModelConfig, old_giga) == GigaConfig()
+    old_vgiga = {"name": "vgiga", "predict_width": False, "prior": "learned",
+                 "prior_quality_samples": 4}
+    assert from_dict(ModelConfig, old_vgiga) == VgigaConfig()
+    with pytest.raises(ConfigError, match=r"GigaConfig: unknown key\(s\) \['latent_dim'\]"):
+        from_dict(ModelConfig, {**old_giga, "latent_dim": 16})  # a value it did not ignore
+    train = from_dict(TrainConfig, {"dataset": "d", "model": old_giga})
+    assert train.model == GigaConfig()
+    assert "latent_dim" not in to_dict(train)["model"]
 
 
 def test_latent_block_must_name_a_decoder_block():
-    from_dict(ModelConfig, {"n_blocks": 3, "latent_block": 2}).validate()
+    from_dict(ModelConfig, {"name": "vgiga", "n_blocks": 3, "latent_block": 2}).validate()
     for bad in (3, -1):
         with pytest.raises(ConfigError, match=r"latent_block must be in \[0, n_blocks - 1 = 2\]"):
-            from_dict(ModelConfig, {"n_blocks": 3, "latent_block": bad}).validate()
+            from_dict(ModelConfig, {"name": "vgiga", "n_blocks": 3,
+                                    "latent_block": bad}).validate()
 
 
 def test_z_before_a_later_block_leaves_the_first_blocks_latent_free():
@@ -180,13 +227,13 @@ def test_voxel_centre_gather_equals_bilinear_sampling():
     assert torch.allclose(bilinear, gathered, rtol=1e-5, atol=1e-5)
 
 
-@pytest.mark.parametrize("name,prior,overrides", [
-    ("vgiga", "learned", {}), ("vgiga-cvae", "learned", {}), ("vgiga-cvae", "standard", {}),
+@pytest.mark.parametrize("name,overrides", [
+    ("vgiga", {}), ("vgiga-cvae", {}), ("vgiga-cvae", {"prior": "standard"}),
     # z entering a later block (the first blocks run once per centre), and the last one
-    ("vgiga-cvae", "learned", FAST), ("vgiga", "learned", {"latent_block": 4}),
+    ("vgiga-cvae", FAST), ("vgiga", {"latent_block": 4}),
 ])
-def test_factored_sampling_equals_the_straightforward_computation(name, prior, overrides):
-    cfg = dataclasses.replace(default_config(name, **overrides), prior=prior)
+def test_factored_sampling_equals_the_straightforward_computation(name, overrides):
+    cfg = default_config(name, **overrides)
     model = build_model(cfg).eval()
     # non-zero second layers, so the residual branches matter
     for p in model.parameters():
