@@ -6,8 +6,9 @@ so the same command makes the same files whatever W is, on one machine or on Ray
 Workers only compute; this process is the single writer: it writes each finished scene
 (temporary name, then rename) and rewrites the manifest after every scene, so Ctrl-C or a
 crash loses at most the scenes in progress and `--resume` skips the scenes on disk.
-A worker process that dies is reported, replaced, and its scene retried (bounded);
-the other workers keep going.
+Scenes run on `vgiga_sim.executor` (its retry rule: a scene whose worker dies or raises
+is tried again on a fresh worker, at most twice more, then reported as failed); the other
+workers keep going.
 """
 
 from __future__ import annotations
@@ -16,17 +17,12 @@ import argparse
 import contextlib
 import io
 import json
-import multiprocessing
-import multiprocessing.connection
 import os
 import shlex
-import signal
 import subprocess
 import sys
 import time
-import traceback
 import zipfile
-from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
@@ -36,12 +32,12 @@ from typing import Any
 import numpy as np
 
 from vgiga_sim.datagen import FORMAT_VERSION, YAW_COUNT, GenerateConfig, SceneResult, scene_id
+from vgiga_sim.executor import WorkerSpec, run_tasks
 from vgiga_sim.files import atomic_write, not_a_folder
 
 MANIFEST = "manifest.json"
 SCENES = "scenes"
 LOCK = ".generate.lock"
-MAX_RETRIES = 2  # a scene whose worker crashes or raises is tried at most 1 + this often
 # Keys of GenerateConfig a resumed run must share with the dataset it continues;
 # num_scenes may grow (more scenes from the same seeds).
 CONFIG_KEYS = ("scene_kind", "object_set", "master_seed", "grasps_per_scene", "noise",
@@ -237,171 +233,17 @@ def dataset_lock(root: Path):
         path.unlink(missing_ok=True)
 
 
-# -- local workers ----------------------------------------------------------------------
-def _worker_main(config: dict[str, Any], conn: multiprocessing.connection.Connection
-                 ) -> None:
-    """Worker process: one SceneMaker (one PyBullet client), scenes on request."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides about Ctrl-C
-    from vgiga_sim.datagen import SceneMaker
-
-    maker = SceneMaker(GenerateConfig(**config))
-    while True:
-        try:
-            index = conn.recv()
-        except EOFError:
-            return
-        if index is None:
-            return
-        try:
-            conn.send(("done", index, maker.make(index)))
-        except Exception:
-            conn.send(("error", index, traceback.format_exc()))
-
-
-@dataclass
-class _Worker:
-    process: multiprocessing.process.BaseProcess
-    conn: multiprocessing.connection.Connection
-    index: int | None = None
-
-
-class LocalPool:
-    """W spawned worker processes, each fed one scene at a time over its own pipe (a
-    worker killed mid-send cannot block the others, as a shared queue's lock could)."""
-
-    def __init__(self, config: GenerateConfig, workers: int, log: Any) -> None:
-        self.config = asdict(config)
-        self.ctx = multiprocessing.get_context("spawn")
-        self.log = log
-        self.workers = [self._start() for _ in range(workers)]
-
-    def _start(self) -> _Worker:
-        parent, child = self.ctx.Pipe()
-        # One thread per worker: W workers share the cores, and BLAS/OpenMP threads
-        # would only contend (and make float sums order-dependent).
-        env = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
-        os.environ.update(OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
-        try:
-            process = self.ctx.Process(target=_worker_main, args=(self.config, child),
-                                       daemon=True)
-            process.start()
-        finally:
-            for k, v in env.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
-        child.close()
-        return _Worker(process, parent)
-
-    def run(self, todo: list[int], on_result: Any, on_failure: Any) -> None:
-        """Make scenes `todo`; call on_result(SceneResult) per scene and
-        on_failure(index, message) for a scene that failed 1 + MAX_RETRIES times."""
-        queue = deque(todo)
-        tries: dict[int, int] = {}
-        while queue or any(w.index is not None for w in self.workers):
-            for i, w in enumerate(self.workers):
-                if w.index is None and queue:
-                    if not w.process.is_alive():  # died after its last result
-                        self.log(f"worker pid {w.process.pid} died while idle (exit code "
-                                 f"{w.process.exitcode}); starting another")
-                        w = self.workers[i] = self._start()
-                    w.index = queue.popleft()
-                    tries[w.index] = tries.get(w.index, 0) + 1
-                    with contextlib.suppress(OSError):  # a dead worker shows as a crash
-                        w.conn.send(w.index)
-            waitables = {w.conn: w for w in self.workers if w.index is not None}
-            waitables.update({w.process.sentinel: w for w in self.workers
-                              if w.index is not None})
-            for ready in multiprocessing.connection.wait(list(waitables)):
-                w = waitables[ready]
-                if w.index is None:
-                    continue  # already handled via its other handle
-                message = None
-                try:
-                    kind, index, payload = w.conn.recv() if w.conn.poll() else (None,) * 3
-                except (EOFError, OSError):
-                    kind = None
-                if kind == "done":
-                    w.index = None
-                    on_result(payload)
-                    continue
-                if kind == "error":
-                    message = f"raised:\n{payload}"
-                else:
-                    w.process.join(timeout=5)
-                    message = (f"worker pid {w.process.pid} died (exit code "
-                               f"{w.process.exitcode})")
-                    self.workers[self.workers.index(w)] = self._start()
-                index, w.index = w.index, None
-                sid = scene_id(self.config["master_seed"], index)
-                if tries[index] <= MAX_RETRIES:
-                    self.log(f"scene {sid}: {message}; retrying "
-                             f"(try {tries[index] + 1} of {1 + MAX_RETRIES})")
-                    queue.appendleft(index)
-                else:
-                    self.log(f"scene {sid}: {message}; giving up after {tries[index]} tries")
-                    on_failure(index, message)
-
-    def close(self, terminate: bool = False) -> None:
-        for w in self.workers:
-            if terminate:
-                w.process.terminate()
-            else:
-                with contextlib.suppress(OSError):
-                    w.conn.send(None)
-        for w in self.workers:
-            w.process.join(timeout=10)
-            if w.process.is_alive():
-                w.process.kill()
-                w.process.join()
-            w.conn.close()
-
-
-# -- Ray --------------------------------------------------------------------------------
-class _RaySceneWorker:
-    """A Ray actor holding one SceneMaker (one PyBullet client) for its lifetime."""
+# -- workers (vgiga_sim.executor runs them) ----------------------------------------------
+class _SceneWorker:
+    """One SceneMaker (one PyBullet client) for a worker's lifetime."""
 
     def __init__(self, config: dict[str, Any]) -> None:
         from vgiga_sim.datagen import SceneMaker
 
         self.maker = SceneMaker(GenerateConfig(**config))
 
-    def make(self, index: int) -> SceneResult:
+    def run(self, index: int) -> SceneResult:
         return self.maker.make(index)
-
-
-def run_ray(address: str, config: GenerateConfig, workers: int, todo: list[int],
-            on_result: Any, on_failure: Any, log: Any) -> None:
-    """Spread scenes over `workers` Ray actors of the cluster at `address` ('local'
-    starts a private local instance). Ray restarts a dead actor and retries its task
-    (max_restarts / max_task_retries); a scene that still fails is reported."""
-    from vgiga_sim.cluster import start_ray
-
-    ray, started = start_ray(address, workers, DatasetError)
-    try:
-        actor = ray.remote(num_cpus=1, max_restarts=MAX_RETRIES,
-                           max_task_retries=MAX_RETRIES)(_RaySceneWorker)
-        actors = [actor.remote(asdict(config)) for _ in range(workers)]
-        queue = deque(todo)
-        running: dict[Any, tuple[Any, int]] = {}
-        while queue or running:
-            for a in actors:
-                if queue and all(a is not b for b, _ in running.values()):
-                    index = queue.popleft()
-                    running[a.make.remote(index)] = (a, index)
-            ready, _ = ray.wait(list(running), num_returns=1)
-            _, index = running.pop(ready[0])
-            try:
-                on_result(ray.get(ready[0]))
-            except (ray.exceptions.RayError, OSError) as exc:
-                log(f"scene {scene_id(config.master_seed, index)} failed on Ray: {exc}")
-                on_failure(index, f"failed on Ray: {exc}")
-        for a in actors:
-            ray.kill(a)
-    finally:
-        if started:
-            ray.shutdown()
 
 
 # -- the command -------------------------------------------------------------------------
@@ -440,7 +282,11 @@ def generate(config: GenerateConfig, out: Path, *, workers: int = 1, resume: boo
         total = config.num_scenes * config.grasps_per_scene
         bar = tqdm(total=total, initial=min(total, data.counts["grasp_points"]),
                    unit="grasp", desc="generate", disable=not progress, file=sys.stderr,
-                   dynamic_ncols=True, smoothing=0.05)
+                   dynamic_ncols=True, smoothing=0.05,
+                   # rate_noinv: always grasps/s (tqdm would switch to s/grasp below one
+                   # grasp a second, which a busy machine reaches)
+                   bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} "
+                              "[{elapsed}<{remaining}, {rate_noinv_fmt}{postfix}]")
 
         def on_result(result: SceneResult) -> None:
             data.add(result)
@@ -455,17 +301,16 @@ def generate(config: GenerateConfig, out: Path, *, workers: int = 1, resume: boo
         def log(message: str) -> None:
             bar.write(f"vgiga generate: {message}", file=sys.stderr)
 
+        outcomes = run_tasks(WorkerSpec(_SceneWorker, asdict(config)), todo, workers=workers,
+                             ray_address=ray_address, log=log, error=DatasetError,
+                             describe=lambda i: f"scene {scene_id(config.master_seed, i)}")
         try:
-            if todo and ray_address is not None:
-                run_ray(ray_address, config, workers, todo, on_result, data.fail, log)
-            elif todo:
-                pool = LocalPool(config, min(workers, len(todo)), log)
-                try:
-                    pool.run(todo, on_result, data.fail)
-                except BaseException:
-                    pool.close(terminate=True)
-                    raise
-                pool.close()
+            with contextlib.closing(outcomes):
+                for outcome in outcomes:
+                    if outcome.error is None:
+                        on_result(outcome.result)
+                    else:
+                        data.fail(outcome.task, outcome.error)
         finally:
             bar.close()
             data.write_manifest()

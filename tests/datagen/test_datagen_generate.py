@@ -154,6 +154,22 @@ def wait_for_scene(root: Path, proc: subprocess.Popen, timeout: float = 120) -> 
         time.sleep(0.2)
 
 
+def wait_gone(pids: list[int], timeout: float) -> list[int]:
+    """Poll until no process of `pids` exists (or `timeout` s); the ones still there."""
+    deadline = time.monotonic() + timeout
+    while True:
+        alive = []
+        for pid in pids:
+            try:
+                os.kill(pid, 0)
+                alive.append(pid)
+            except ProcessLookupError:
+                pass
+        if not alive or time.monotonic() > deadline:
+            return alive
+        time.sleep(0.05)
+
+
 def worker_pids(parent: int) -> list[int]:
     """Spawned worker processes of `parent` (not multiprocessing's resource tracker)."""
     pids = []
@@ -226,10 +242,7 @@ def test_sigterm_stops_a_run_as_cleanly_as_ctrl_c(tmp_path):
     assert proc.returncode == 143, err
     assert "terminated; finished work is kept: rerun the same command with --resume" in err
     assert "Traceback" not in err
-    time.sleep(1)
-    for pid in workers:
-        with pytest.raises(ProcessLookupError):
-            os.kill(pid, 0)
+    assert wait_gone(workers, timeout=30) == [], "workers outlived the run"
     manifest = json.loads((root / "manifest.json").read_text())
     assert manifest["scenes"] == len(list((root / "scenes").glob("*.npz"))) >= 1
     assert not (root / ".generate.lock").exists()

@@ -264,7 +264,9 @@ def test_tiny_diversity_run_writes_metrics_and_plots(live_server, tmp_path):
         diversity.DiversityConfig.from_dict(dict(cfg, scene_seed=-1))
 
 
-def test_a_dead_worker_ends_the_run_cleanly_and_keeps_rounds(live_server, tmp_path):
+def test_a_dead_worker_is_replaced_and_its_round_retried(live_server, tmp_path, capfd):
+    """The executor's retry rule: a killed worker is replaced, the round it was playing
+    runs again on the new one, and the run finishes with every round."""
     out = tmp_path / "run"
     cfg = eval_config(live_server.url, out, rounds=3, workers=2, figure_steps=0)
     thread, result = run_in_thread(cfg)
@@ -276,9 +278,10 @@ def test_a_dead_worker_ends_the_run_cleanly_and_keeps_rounds(live_server, tmp_pa
     workers = multiprocessing.active_children()
     assert workers, "no worker process to kill"
     os.kill(workers[0].pid, signal.SIGKILL)
-    thread.join(120)
-    assert isinstance(result.get("error"), evaluate.EvaluationError), result
-    assert "a worker process died" in str(result["error"])
-    kept = list(first.glob("*.json"))
-    assert kept and all(json.loads(p.read_text())["attempts"] >= 0 for p in kept)
-    assert json.loads((out / "summary.json").read_text())["vgiga"]["rounds"] == len(kept)
+    thread.join(240)
+    assert not thread.is_alive()
+    assert "error" not in result, result
+    assert result["summary"]["vgiga"]["rounds"] == 3
+    assert sorted(p.name for p in first.glob("*.json")) == ["0-0.json", "0-1.json", "0-2.json"]
+    assert not (out / "failures.jsonl").exists()
+    assert f"worker pid {workers[0].pid} died" in capfd.readouterr().err

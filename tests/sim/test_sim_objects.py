@@ -80,12 +80,28 @@ def test_sim_built_in_objects_fit_the_gripper(name: str) -> None:
 
 
 def test_sim_every_registered_set_loads_into_a_world() -> None:
+    """Each set's objects become bodies where they were put, of their mesh's size at
+    their scale, and leave the world when removed."""
+    place = np.array([0.15, 0.15, 0.15])
     with World() as world:
         for name in list_object_sets():
             for model in get_object_set(name).models[:3]:
                 inst = world.add_object(model, model.base_scale,
-                                        Transform.from_translation([0.15, 0.15, 0.15]))
+                                        Transform.from_translation(place))
+                assert world.num_objects == 1 and world.objects[inst.body] is inst
+                np.testing.assert_allclose(world.object_pose(inst).translation, place,
+                                           atol=1e-6, err_msg=model.name)
+                lo, hi = mesh_bounds(model.mesh_file())
+                size = (hi - lo) * model.mesh_scale(model.base_scale)
+                aabb = np.asarray(world.client.getAABB(inst.body))
+                if inst.T_link_mesh.quat.tolist() not in ([0, 0, 0, 1], [0, 0, 0, -1]):
+                    size = np.full(3, np.linalg.norm(size))  # a turned mesh: its diagonal
+                    assert np.all(aabb[1] - aabb[0] <= size + 0.01), model.name
+                else:  # PyBullet's bounding box adds its 2 mm collision margin each side
+                    np.testing.assert_allclose(aabb[1] - aabb[0], size + 0.004, atol=0.002,
+                                               err_msg=model.name)
                 world.remove_object(inst.body)
+                assert world.num_objects == 0
 
 
 def test_sim_a_user_folder_of_meshes_is_an_object_set(tmp_path) -> None:

@@ -78,10 +78,14 @@ def run_evaluation(config: EvalConfig | dict[str, Any], merge: Sequence[Path] = 
     failures: list[dict[str, Any]] = []
     failed_in_a_row = 0
     bar = _progress(len(tasks), cfg.progress)
+
+    def log(message: str) -> None:
+        bar.write(f"vgiga evaluate: {message}", file=sys.stderr)
+
     try:
         # Closed explicitly so that an abort stops the workers now, not when the
         # traceback is collected.
-        with closing(round_results(cfg, tasks)) as results:
+        with closing(round_results(cfg, tasks, log)) as results:
             for result in results:
                 if result["status"] == "ok":
                     store_round(out, result["record"], result["snapshots"])
