@@ -26,6 +26,7 @@ def _help_listing(help_text: str) -> list[str]:
     return re.findall(r"^    (\S+)", section, flags=re.MULTILINE)
 
 
+@pytest.mark.quick
 def test_every_component_registers_its_commands() -> None:
     """The entry points of every component give exactly these subcommands, in help
     order, each run by a handler of its own component."""
@@ -38,6 +39,7 @@ def test_every_component_registers_its_commands() -> None:
         assert handler.split(".")[0] == COMMANDS[name], (name, handler)
 
 
+@pytest.mark.quick
 def test_the_installed_program_lists_the_same_commands() -> None:
     """`python -m vgiga_cli --help` (what the `vgiga` script runs) lists them too."""
     r = subprocess.run([sys.executable, "-m", "vgiga_cli", "--help"], capture_output=True,
@@ -71,12 +73,14 @@ def test_missing_extra_names_the_extra(tmp_path, blocked: str, argv: list[str],
     assert "Traceback" not in r.stderr
 
 
+@pytest.mark.quick
 def test_a_missing_component_package_drops_only_its_commands(monkeypatch) -> None:
     monkeypatch.setattr(cli, "command_sources", lambda: [
         ("gone", "vgiga_not_installed.commands:register"), ("core", "vgiga.commands:register")])
     assert list(_subcommands(cli.build_parser())) == ["train", "export", "calibrate"]
 
 
+@pytest.mark.quick
 def test_train_help_lists_the_model_config_keys_from_the_config_classes() -> None:
     """`vgiga train --help` lists every key `--set` takes, generated from the dataclass
     fields of each model's config class, with each model's default."""
@@ -102,6 +106,7 @@ def test_train_help_lists_the_model_config_keys_from_the_config_classes() -> Non
                             for f in dataclasses.fields(cls) if f.name == key}, key
 
 
+@pytest.mark.quick
 def test_set_refuses_a_key_the_model_does_not_have(tmp_path, capsys) -> None:
     argv = ["train", "--dataset", str(tmp_path / "none"), "--model", "giga",
             "--out", str(tmp_path / "run"), "--set", "latent_dim=16"]

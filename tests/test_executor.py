@@ -12,8 +12,6 @@ import pytest
 
 from vgiga_sim.executor import MAX_RETRIES, WorkerSpec, run_tasks
 
-pytestmark = pytest.mark.quick
-
 
 class Flaky:
     """Task (name, failures, how): fails its first `failures` tries by raising, or by
@@ -43,7 +41,8 @@ def _run(tmp_path: Path, tasks: list[tuple[str, int, str]], **kw) -> tuple[dict,
     return {o.task[0]: o for o in outcomes}, lines
 
 
-@pytest.mark.parametrize("placement", [{"workers": 1, "in_process": True}, {"workers": 2}])
+@pytest.mark.parametrize("placement", [
+    pytest.param({"workers": 1, "in_process": True}, marks=pytest.mark.quick), {"workers": 2}])
 def test_a_raising_task_is_retried_then_reported_and_the_others_go_on(tmp_path, placement):
     tasks = [("ok", 0, "raise"), ("twice", MAX_RETRIES, "raise"),
              ("always", MAX_RETRIES + 1, "raise")]
@@ -76,5 +75,6 @@ def test_a_task_that_kills_every_worker_fails_alone(tmp_path):
     assert (tmp_path / "dies.tries").read_text() == str(1 + MAX_RETRIES)
 
 
+@pytest.mark.quick
 def test_no_tasks_starts_no_worker(tmp_path):
     assert _run(tmp_path, [], workers=4) == ({}, [])

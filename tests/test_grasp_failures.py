@@ -9,6 +9,8 @@ import math
 import pytest
 from scripts_loader import load_script
 
+pytestmark = pytest.mark.quick
+
 
 def _module():
     return load_script("grasp_failures")

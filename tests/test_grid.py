@@ -1,6 +1,9 @@
 import numpy as np
+import pytest
 
 from vgiga_proto import grid
+
+pytestmark = pytest.mark.quick
 
 
 def test_voxel_centre_convention_round_trips():

@@ -39,6 +39,7 @@ def _copy_tree(dst: Path) -> list[Path]:
     return sorted({dst / folder for folder in PACKAGES.values()})
 
 
+@pytest.mark.quick
 def test_the_tree_keeps_every_contract() -> None:
     r = _lint(ROOT)
     assert r.returncode == 0, r.stdout + r.stderr

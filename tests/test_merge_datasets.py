@@ -15,6 +15,8 @@ from scripts_loader import load_script
 from vgiga.dataset import read_dataset
 from vgiga.synthetic import write_dataset
 
+pytestmark = pytest.mark.quick
+
 
 def _merge_module():
     return load_script("merge_datasets")

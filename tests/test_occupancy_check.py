@@ -6,11 +6,14 @@ import json
 import math
 
 import numpy as np
+import pytest
 from scripts_loader import load_script
 
 from vgiga.checkpoint import save_random_checkpoint
 from vgiga.dataset import read_dataset
 from vgiga.synthetic import write_dataset
+
+pytestmark = pytest.mark.quick
 
 occ = load_script("occupancy_check")
 

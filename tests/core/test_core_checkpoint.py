@@ -62,6 +62,7 @@ def test_save_load_gives_identical_outputs(name, tmp_path):
     assert a.predicts_width == (name != "vgiga") and a.stochastic == (name != "giga")
 
 
+@pytest.mark.quick
 def test_missing_files(random_version, tmp_path):
     with pytest.raises(CheckpointError, match="not a directory"):
         load_model_version(tmp_path / "nope")
@@ -79,6 +80,7 @@ def test_missing_files(random_version, tmp_path):
         load_model_version(d)
 
 
+@pytest.mark.quick
 def test_corrupt_safetensors(random_version, tmp_path):
     d = _copy(random_version, tmp_path)
     raw = (d / "model.safetensors").read_bytes()
@@ -88,6 +90,7 @@ def test_corrupt_safetensors(random_version, tmp_path):
         load_model_version(d)
 
 
+@pytest.mark.quick
 def test_digest_mismatch(random_version, tmp_path):
     d = _copy(random_version, tmp_path)
     t = load_file(str(d / "model.safetensors"))
@@ -151,6 +154,7 @@ def test_config_errors(random_version, tmp_path):
         load_model_version(d)
 
 
+@pytest.mark.quick
 def test_refuses_pickle_files(random_version, tmp_path):
     d = _copy(random_version, tmp_path)
     torch.save({"w": torch.zeros(1)}, d / "model.pt")

@@ -20,6 +20,8 @@ from vgiga.dataset import (
 from vgiga.synthetic import longest_run_middle
 from vgiga_proto import grid
 
+pytestmark = pytest.mark.quick
+
 
 def test_reads_the_format(tiny_dataset):
     a = read_dataset(tiny_dataset)

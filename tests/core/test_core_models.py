@@ -45,12 +45,14 @@ def _batch(dataset_dir, n=8, occ=256, rows=None):
     return next(iter(DataLoader(ds, batch_size=len(rows))))
 
 
+@pytest.mark.quick
 def test_registry_lists_the_three_models_and_rejects_unknown_names():
     assert {"giga", "vgiga", "vgiga-cvae"} <= set(known_models())
     with pytest.raises(UnknownModelError, match="known models: giga, vgiga, vgiga-cvae"):
         default_config("vgn")
 
 
+@pytest.mark.quick
 def test_config_rejects_unknown_keys_and_wrong_types():
     with pytest.raises(ConfigError, match="unknown key"):
         from_dict(ModelConfig, {"name": "vgiga", "latent": 64})
@@ -63,6 +65,7 @@ def test_config_rejects_unknown_keys_and_wrong_types():
         from_dict(ModelConfig, {"c_dim": 8})
 
 
+@pytest.mark.quick
 def test_each_model_has_its_own_config_class_chosen_by_name():
     """A key only another model has is refused (it would be ignored), naming the keys."""
     assert type(from_dict(ModelConfig, {"name": "giga"})) is GigaConfig
@@ -81,6 +84,7 @@ def test_each_model_has_its_own_config_class_chosen_by_name():
         from_dict(GigaConfig, {"name": "vgiga"})
 
 
+@pytest.mark.quick
 def test_configs_written_with_the_single_config_class_still_load():
     """Before each model had its own class, every checkpoint and run held every key,
     with the old defaults where its model did not use them: those are dropped."""
@@ -98,6 +102,7 @@ def test_configs_written_with_the_single_config_class_still_load():
     assert "latent_dim" not in to_dict(train)["model"]
 
 
+@pytest.mark.quick
 def test_latent_block_must_name_a_decoder_block():
     from_dict(ModelConfig, {"name": "vgiga", "n_blocks": 3, "latent_block": 2}).validate()
     for bad in (3, -1):
@@ -106,6 +111,7 @@ def test_latent_block_must_name_a_decoder_block():
                                     "latent_block": bad}).validate()
 
 
+@pytest.mark.quick
 def test_z_before_a_later_block_leaves_the_first_blocks_latent_free():
     """With latent_block k, the grasp decoder's first k blocks see the centre only: the
     latent input changes nothing before block k (so inference runs them once per centre)."""
@@ -124,6 +130,7 @@ def test_z_before_a_later_block_leaves_the_first_blocks_latent_free():
     assert torch.equal(seen[0], seen[1]) and not torch.allclose(a, b)
 
 
+@pytest.mark.quick
 def test_paper_defaults():
     cfg = default_config("vgiga")
     assert (cfg.latent_dim, cfg.kl_weight, cfg.train_samples) == (64, 0.1, 10)
@@ -168,6 +175,7 @@ def test_loss_falls_on_one_fixed_batch(name, tiny_dataset):
     assert np.mean(losses[-5:]) < 0.6 * np.mean(losses[:5]), losses
 
 
+@pytest.mark.quick
 def test_rotation_loss_is_sign_and_flip_invariant():
     q = torch.nn.functional.normalize(torch.randn(5, 4), dim=-1)
     targets = torch.stack([q, flip_z(q)], dim=1)
@@ -185,6 +193,7 @@ def _yaw_about_z(deg: float) -> torch.Tensor:
     return torch.tensor([0.0, 0.0, float(np.sin(h)), float(np.cos(h))])
 
 
+@pytest.mark.quick
 def test_prior_samples_take_the_outcome_of_the_tried_yaw_they_land_on():
     # tried yaws 0, 30, ..., 150 deg about z; only the 60-degree one succeeded
     yaws = torch.stack([_yaw_about_z(30.0 * k) for k in range(6)])
@@ -203,6 +212,7 @@ def test_prior_samples_take_the_outcome_of_the_tried_yaw_they_land_on():
     assert labels.tolist() == [[1.0, 1.0, 1.0, 0.0, 0.0]]
 
 
+@pytest.mark.quick
 def test_kl_terms_are_the_closed_form_gaussian_kl():
     mu_q, lv_q = torch.randn(7, 64), torch.randn(7, 64)
     mu_p, lv_p = torch.randn(7, 64), torch.randn(7, 64)
@@ -251,6 +261,7 @@ def test_factored_sampling_equals_the_straightforward_computation(name, override
         assert torch.allclose(a.width, b.width, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.quick
 def test_grouped_items_give_the_same_loss_as_single_items(tiny_dataset):
     arrays = read_dataset(tiny_dataset)
     rows = np.flatnonzero(arrays.grasp_scene == 0)[:5]
@@ -267,6 +278,7 @@ def test_grouped_items_give_the_same_loss_as_single_items(tiny_dataset):
     assert all(len(set(arrays.grasp_scene[g])) == 1 for g in ds.groups)
 
 
+@pytest.mark.quick
 def test_model_card_names_shapes_that_depart_from_giga_and_the_paper(tmp_path):
     import json
 

@@ -5,8 +5,12 @@ from __future__ import annotations
 
 import shutil
 
+import pytest
+
 from vgiga.synthetic import write_dataset
 from vgiga_cli import main
+
+pytestmark = pytest.mark.quick
 
 
 def test_balance_names_a_damaged_manifest_or_scene_and_writes_nothing(tmp_path, capsys):

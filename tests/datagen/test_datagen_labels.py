@@ -14,6 +14,8 @@ from vgiga_sim.scenes import SceneObject, SceneSpec
 from vgiga_sim.tsdf import PointCloud
 from vgiga_sim.world import World
 
+pytestmark = pytest.mark.quick
+
 S, F = Outcome.SUCCESS, Outcome.COLLISION_APPROACH
 
 

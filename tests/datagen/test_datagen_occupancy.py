@@ -16,6 +16,8 @@ from vgiga_sim.scenes import ObjectMesh
 from vgiga_sim.transform import Transform
 from vgiga_sim.world import Client
 
+pytestmark = pytest.mark.quick
+
 RANDOM_URDF = Path(pybullet_data.getDataPath()) / "random_urdfs" / "000" / "000.obj"
 
 

@@ -6,6 +6,8 @@ import pytest
 from vgiga_sim import diversity
 from vgiga_sim.diversity import DiversityConfig, GroundTruth
 
+pytestmark = pytest.mark.quick
+
 
 def test_coverage_is_averaged_only_over_scenes_with_ground_truth():
     scenes = [

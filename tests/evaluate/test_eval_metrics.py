@@ -7,6 +7,8 @@ from scipy.spatial.transform import Rotation
 from vgiga_sim import metrics
 from vgiga_sim.metrics import RoundTally
 
+pytestmark = pytest.mark.quick
+
 
 def _q(*euler_deg: float, seq: str = "xyz") -> np.ndarray:
     return Rotation.from_euler(seq, euler_deg, degrees=True).as_quat()

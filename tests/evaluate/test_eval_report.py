@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from vgiga_sim import report
 
@@ -12,6 +13,7 @@ def _summary(gsr: list[float], dr: list[float]) -> dict:
             "dr": {"mean": float(np.mean(dr)), "std": float(np.std(dr)), "val": dr}}
 
 
+@pytest.mark.quick
 def test_table_one_has_the_papers_layout():
     table = report.table_one({
         "packed": {"giga": _summary([80.0, 78.0], [79.0, 77.0])},
@@ -24,6 +26,7 @@ def test_table_one_has_the_papers_layout():
     assert lines[3] == "| vgiga | 63.00 ± 0.00 | 50.00 ± 1.00 | – | – |"
 
 
+@pytest.mark.quick
 def test_projection_matches_the_pinhole_model():
     K = np.array([[540.0, 0, 320.0], [0, 540.0, 240.0], [0, 0, 1]])
     T = np.eye(4)
@@ -34,6 +37,7 @@ def test_projection_matches_the_pinhole_model():
     assert np.isnan(uv[2]).all()  # behind the camera
 
 
+@pytest.mark.quick
 def test_gripper_glyph_puts_fingers_at_half_width_along_y():
     segs = report.gripper_segments([0.1, 0.1, 0.1], [0, 0, 0, 1], 0.06)
     np.testing.assert_allclose(segs[0], [[0.1, 0.07, 0.1], [0.1, 0.07, 0.15]])
@@ -73,6 +77,7 @@ def test_write_report_from_a_summary_and_a_snapshot(tmp_path):
 
 
 
+@pytest.mark.quick
 def test_merged_table_holds_both_scene_kinds(tmp_path):
     for scene, gsr in (("pile", 60.0), ("packed", 80.0)):
         (tmp_path / scene).mkdir()

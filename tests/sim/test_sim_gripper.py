@@ -18,6 +18,8 @@ from vgiga_sim.objects import ObjectModel, primitives_dir
 from vgiga_sim.transform import Transform
 from vgiga_sim.world import World
 
+pytestmark = pytest.mark.quick
+
 TOP_DOWN = Rotation.from_euler("x", np.pi)  # grasp z = world -z, grasp y = world -y
 BOX = "box_03"
 

@@ -15,6 +15,8 @@ from vgiga_sim.camera import (
 )
 from vgiga_sim.noise import NOISE_MODELS, apply_noise
 
+pytestmark = pytest.mark.quick
+
 DEPTH = np.full((480, 640), 0.6, dtype=np.float32)
 
 

@@ -16,6 +16,8 @@ from vgiga_sim.scenes import generate_scene
 from vgiga_sim.transform import Transform
 from vgiga_sim.world import World
 
+pytestmark = pytest.mark.quick
+
 CUBE_OBJ = """v -0.02 -0.02 -0.02
 v 0.02 -0.02 -0.02
 v 0.02 0.02 -0.02

@@ -93,6 +93,7 @@ def test_sim_iso_surface_lies_on_the_primitive_within_a_voxel(box_world) -> None
     assert abs(offsets[2, 1]) < 0.25 * grid.VOXEL_SIZE  # the top, seen from above
 
 
+@pytest.mark.quick
 def test_sim_iso_surface_orientation_free_side_is_above_half(box_world) -> None:
     world, lo, hi = box_world
     (volume,), _ = observe(world.client, [eval_side_view()])
@@ -121,6 +122,7 @@ def test_sim_point_cloud_lies_on_surfaces_with_outward_normals(box_world) -> Non
     assert np.all(cloud.normals[on_top][:, 2] > 0.9)
 
 
+@pytest.mark.quick
 def test_sim_depth_matches_the_camera_geometry() -> None:
     """The side view's centre ray hits the table where the extrinsic says it should."""
     with World(0) as world:
@@ -140,6 +142,7 @@ def test_sim_depth_matches_the_camera_geometry() -> None:
         assert depth[0, 0] > 1.9  # sky: nothing within the far plane
 
 
+@pytest.mark.quick
 def test_sim_integrate_rejects_wrong_image_size() -> None:
     with pytest.raises(ValueError, match="shape"):
         TSDFVolume().integrate(np.zeros((10, 10), np.float32), CameraIntrinsic(),
