@@ -3,7 +3,8 @@
 A model exposes `encode` (TSDF -> feature planes), `loss` (one training batch ->
 scalar loss and logged terms), `eval_quality` (validation accuracy inputs) and
 `sample_grasps` (per-centre features -> n grasp samples). The trainer and the inference
-pipeline only use these, so adding a model is one class plus `@register`.
+pipeline only use these, so adding a model is one class plus `@register` and its config
+class (a `vgiga.config.ModelConfig` subclass, in `MODEL_CONFIGS` under the same name).
 
 Batches (see `vgiga.dataset`): `tsdf` (B, 40, 40, 40) wire encoding; `pos` (B, 3) grasp
 centre, normalised coords; `label` (B,) 0/1; `rotations` (B, 2, 4) [q, flip_z(q)];

@@ -33,7 +33,7 @@ def _restart(repo: Path, log: Path, like: Server) -> Server:
                         "--grpc-port", str(like.grpc_port))
 
 
-def test_server_killed_mid_run_keeps_rounds_and_the_run_resumes(model_repo, tmp_path):
+def test_server_killed_mid_run_keeps_rounds_and_the_run_resumes(model_repo, tmp_path, capfd):
     out = tmp_path / "run"
     rounds = out / "rounds" / "vgiga"
     first = start_server(model_repo, tmp_path / "a.log")
@@ -59,8 +59,14 @@ def test_server_killed_mid_run_keeps_rounds_and_the_run_resumes(model_repo, tmp_
 
     # Rerun before the server is back: the run waits for it (retry with backoff), skips
     # the finished round and completes the rest.
+    capfd.readouterr()
     thread, result = run_in_thread({**cfg, "retry_budget_s": 120.0})
-    time.sleep(0.5)
+    said, end = "", time.monotonic() + 60
+    while "retrying in" not in said:  # it says it waits for the server
+        assert thread.is_alive(), result
+        assert time.monotonic() < end, said
+        time.sleep(0.02)
+        said += capfd.readouterr().err
     assert thread.is_alive()  # waiting for the server, not failed
     second = _restart(model_repo, tmp_path / "b.log", first)
     try:

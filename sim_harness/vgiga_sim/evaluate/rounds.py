@@ -5,18 +5,16 @@ from __future__ import annotations
 
 import io
 import json
-import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from vgiga_client import Client
 from vgiga_proto.grid import MAX_OPENING
 from vgiga_sim import camera, metrics, noise, tsdf
-from vgiga_sim.evaluate.server import RETRYABLE, retry_call
+from vgiga_sim.evaluate.server import RETRYABLE, retry_call, say_retry
 from vgiga_sim.evaluate.settings import (
     EvalConfig,
     ModelRef,
@@ -79,8 +77,7 @@ class RoundRunner:
         def note(exc: BaseException, delay: float) -> None:
             retries.append({"error": f"{type(exc).__name__}: {exc}", "wait_s": delay,
                             "time": time.time()})
-            tqdm.write(f"server: {type(exc).__name__}: {exc}; retrying in {delay:g} s",
-                       file=sys.stderr)
+            say_retry(exc, delay)
 
         return retry_call(call, initial_s=cfg.retry_initial_s, max_s=cfg.retry_max_s,
                           budget_s=cfg.retry_budget_s, retryable=RETRYABLE, on_retry=note)

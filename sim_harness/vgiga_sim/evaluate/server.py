@@ -3,11 +3,13 @@ listing, the check of the detect options."""
 
 from __future__ import annotations
 
+import sys
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from vgiga_client import Client, errors
 from vgiga_sim.evaluate.settings import (
@@ -41,6 +43,12 @@ def retry_call(fn: Callable[[], Any], *, initial_s: float, max_s: float, budget_
             delay = min(max_s, delay * 2)
 
 
+def say_retry(exc: BaseException, delay: float) -> None:
+    """Tell the user that a call waits for the server, and for how long."""
+    tqdm.write(f"server: {type(exc).__name__}: {exc}; retrying in {delay:g} s",
+               file=sys.stderr)
+
+
 # A server that is down, starting, overloaded, timing out or failing internally is worth
 # waiting for; bad requests and unknown models are not (every other client error).
 RETRYABLE: tuple[type[errors.VgigaError], ...] = (
@@ -56,7 +64,7 @@ def resolve_models(cfg: RunSettings) -> list[ModelRef]:
     with Client(cfg.server, transport=cfg.transport, timeout=cfg.request_timeout_s) as client:
         listing = retry_call(lambda: client.models(), initial_s=cfg.retry_initial_s,
                              max_s=cfg.retry_max_s, budget_s=cfg.retry_budget_s,
-                             retryable=RETRYABLE)
+                             retryable=RETRYABLE, on_retry=say_retry)
     available = {m.name: m for m in listing.models}
     specs = cfg.models or [listing.default_model]
     refs = []
