@@ -112,6 +112,13 @@ async def read_body(request: Request, limit: int) -> bytes:
     return body
 
 
+async def client_gone(request: Request) -> None:
+    """Returns once the HTTP client has disconnected (the body has been read already, so
+    the server's next ASGI message is the disconnect)."""
+    while (await request.receive())["type"] != "http.disconnect":
+        pass
+
+
 def parse_timeout(value: str | None) -> float | None:
     """X-Timeout-Ms (the client's deadline, relative, ms) to a time.monotonic() deadline."""
     if value is None:
@@ -135,6 +142,7 @@ async def serve_detect(service: Service, request: Request, limit: int,
     request.state.call = call
     call.deadline = parse_timeout(request.headers.get("x-timeout-ms"))
     body = await read_body(request, limit)
+    call.gone = lambda: client_gone(request)
     out = await service.detect(call, lambda: decode(body, call))
     request.state.model = out.model
     response = encode(out)
@@ -329,11 +337,10 @@ def _add_oip_routes(app: FastAPI, service: Service, limit: int) -> None:
         return _json_response(metadata(name, version))
 
     def model_ready(name: str, version: str | None) -> Response:
-        try:
-            service.repository.resolve(name, parse_version(version))
-        except ServiceError:
-            return _json_response({"name": name, "ready": False}, 503)
-        return _json_response({"name": name, "ready": not service.draining})
+        # an unknown model or version is 404 (ServiceError NOT_FOUND), as OIP servers answer
+        service.repository.resolve(name, parse_version(version))
+        ready = not service.draining
+        return _json_response({"name": name, "ready": ready}, 200 if ready else 503)
 
     @app.get("/v2/models/{name}/ready", tags=["OIP v2"])
     async def ready_latest(name: str) -> Response:
