@@ -128,7 +128,7 @@ MODEL_RANGES: dict[str, tuple[float, float]] = {
     "hidden": (1, 1024),
     "n_blocks": (1, 16),
     "latent_dim": (1, 512),
-    "latent_block": (0, 15),  # and < n_blocks
+    # latent_block: in [0, n_blocks - 1], checked by LatentModelConfig.validate
     "kl_weight": (0.0, 1000.0),
     "train_samples": (1, 256),
     "width_weight": (0.0, 1000.0),
