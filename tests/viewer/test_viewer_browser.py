@@ -146,6 +146,43 @@ def test_other_examples_open(page: tuple[Any, PageLog], viewer_server: Any, name
         screenshot(pg, "viewer-example-packed-6views", tmp_path)
 
 
+def test_request_fields_come_from_the_page(page: tuple[Any, PageLog], viewer_server: Any
+                                           ) -> None:
+    pg, log = page
+    open_viewer(pg, log, viewer_server, "?example=packed")
+    pg.select_option("#model", "giga")
+    assert pg.locator("#version option").all_inner_texts() == ["latest (4)", "4"]
+    pg.select_option("#version", "4")
+    for field, value in (("num_samples", "3"), ("temperature", "0.5"), ("min_quality", "0.7"),
+                         ("max_grasps", "5"), ("seed", "9")):
+        pg.fill(f"#{field}", value)
+    pg.check("#include_mesh")
+    n = pg.evaluate("() => vgigaViewer.detects")
+    pg.click("#detect")
+    pg.wait_for_function(f"() => vgigaViewer.detects > {n} && vgigaViewer.status !== 'busy'",
+                         timeout=TIMEOUT_MS)
+    wait_done(pg, log)
+    req = pg.evaluate("() => vgigaViewer.lastRequest")
+    assert {k: req[k] for k in ("model", "version", "num_samples", "temperature",
+                                "min_quality", "max_grasps", "seed", "include_mesh")} == {
+        "model": "giga", "version": 4, "num_samples": 3, "temperature": 0.5,
+        "min_quality": 0.7, "max_grasps": 5, "seed": 9, "include_mesh": True}
+    resp = pg.evaluate("() => vgigaViewer.lastResponse")
+    assert resp["model"]["name"] == "giga" and 0 < len(resp["grasps"]) <= 5
+    assert all(g["quality"] >= 0.7 for g in resp["grasps"])
+    (v,) = drawn(pg)
+    assert v["grippers"] == len(resp["grasps"]) and "giga v4" in v["title"]
+    direct = httpx.post(f"{viewer_server.url}/detect", json=req, timeout=60).json()
+    assert same_grasps(direct["grasps"], resp["grasps"])
+    # A field out of range is refused on the page, naming it; nothing is sent.
+    pg.fill("#num_samples", "65")
+    pg.click("#detect")
+    pg.wait_for_function("() => vgigaViewer.status === 'error'", timeout=TIMEOUT_MS)
+    assert "num_samples: must be an integer in 1..64, got 65" in pg.inner_text("#status")
+    assert pg.evaluate("() => vgigaViewer.detects") == n + 1
+    assert not log.errors
+
+
 def test_unknown_example_says_so(page: tuple[Any, PageLog], viewer_server: Any) -> None:
     pg, log = page
     pg.goto(f"{viewer_server.url}/viewer?example=nope")
