@@ -313,6 +313,11 @@ def test_temperature_sweep(page: tuple[Any, PageLog], viewer_server: Any,
         assert math.isclose(s["position_spread_mm"], want["position_spread_mm"], rel_tol=1e-4)
         assert math.isclose(s["approach_spread_deg"], want["approach_spread_deg"],
                             rel_tol=1e-3, abs_tol=1e-3)
+    # The chart: one line per spread figure, a point per temperature.
+    lines = pg.evaluate("""() => [...document.querySelectorAll('#sweep-table polyline')]
+        .map((p) => [p.dataset.series, p.getAttribute('points').split(' ').length])""")
+    assert sorted(lines) == sorted([[k, 3] for k in ("distinct_centres", "position_spread_mm",
+                                                     "approach_spread_deg", "grasps")])
     rows = pg.locator("#sweep-table tbody tr")
     assert rows.count() == 3
     assert rows.nth(1).locator("td").first.inner_text() == "1"

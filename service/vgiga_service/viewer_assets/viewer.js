@@ -727,6 +727,46 @@ async function temperatureSweep() {
   $("sweep-table").innerHTML = "<table><thead><tr><th>temperature</th><th>grasps</th>" +
     "<th>distinct centres</th><th>position spread mm (RMS)</th><th>approach spread deg (mean)</th>" +
     `<th>mean quality</th></tr></thead><tbody>${rows.join("")}</tbody></table>`;
+  $("sweep-table").append(spreadChart(state.sweep));
+}
+
+const SPREAD_SERIES = [["distinct_centres", "distinct centres", "#1f77b4"],
+                       ["position_spread_mm", "position spread", "#2ca02c"],
+                       ["approach_spread_deg", "approach spread", "#d62728"],
+                       ["grasps", "grasps", "#7f7f7f"]];
+
+/** The sweep's spread figures against temperature, each scaled to its own maximum. */
+function spreadChart(sweep) {
+  const NS = "http://www.w3.org/2000/svg";
+  const W = 680, H = 170, L = 36, B = 24, T = 10, Rm = 220;
+  const el = (name, attrs, text) => {
+    const e = document.createElementNS(NS, name);
+    for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, String(v));
+    if (text != null) e.textContent = text;
+    return e;
+  };
+  const svg = el("svg", { width: W, height: H, viewBox: `0 0 ${W} ${H}`, class: "spread-chart" });
+  const temps = sweep.map((s) => s.temperature);
+  const t0 = Math.min(...temps), t1 = Math.max(...temps);
+  const x = (t) => L + (t1 > t0 ? (t - t0) / (t1 - t0) : 0.5) * (W - L - Rm);
+  const y = (f) => H - B - f * (H - B - T);
+  svg.append(el("line", { x1: L, y1: y(0), x2: W - Rm, y2: y(0), stroke: "#999" }),
+             el("line", { x1: L, y1: y(0), x2: L, y2: y(1), stroke: "#999" }),
+             el("text", { x: L - 4, y: y(1) + 4, "text-anchor": "end", "font-size": 10 }, "max"),
+             el("text", { x: (L + W - Rm) / 2, y: H - 4, "text-anchor": "middle", "font-size": 11 },
+                "temperature"));
+  for (const t of temps) {
+    svg.append(el("text", { x: x(t), y: y(0) + 12, "text-anchor": "middle", "font-size": 10 }, String(t)));
+  }
+  SPREAD_SERIES.forEach(([key, label, colour], n) => {
+    const top = Math.max(...sweep.map((s) => s[key]), 1e-9);
+    const pts = sweep.map((s) => `${x(s.temperature).toFixed(1)},${y(s[key] / top).toFixed(1)}`);
+    svg.append(el("polyline", { points: pts.join(" "), fill: "none", stroke: colour,
+                                "stroke-width": 2, "data-series": key }));
+    svg.append(el("text", { x: W - Rm + 10, y: T + 12 + 16 * n, fill: colour, "font-size": 11 },
+                  `${label} (max ${top.toFixed(key === "grasps" || key === "distinct_centres" ? 0 : 1)})`));
+  });
+  return svg;
 }
 
 function download(name, obj) {
