@@ -266,6 +266,11 @@ def test_two_versions_side_by_side(page: tuple[Any, PageLog], viewer_server: Any
     assert a["grippers"] == a["grasps"] > 0 and b["grippers"] == b["grasps"] > 0
     assert a["coverage"] > 0.05 and b["coverage"] > 0.05
     assert "v5" in a["title"] and "v4" in b["title"]
+    # Below them, how each version's grasps spread.
+    rows = pg.locator("#sweep-table tbody tr")
+    assert rows.count() == 2
+    assert rows.nth(1).locator("td").nth(1).inner_text() == str(b["grasps"])
+    assert rows.nth(0).locator("td").first.inner_text() == "A: vgiga-cvae v5"
     # Orbiting one view moves the other.
     box = pg.locator(".view canvas").first.bounding_box()
     pg.mouse.move(box["x"] + 200, box["y"] + 200)

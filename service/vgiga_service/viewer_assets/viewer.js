@@ -663,6 +663,8 @@ async function compareVersions() {
   linkCameras(state.views);
   remember(ra.request, ra.response);
   state.compare = [ra.response, rb.response];
+  spreadTable("version", [[`A: ${ra.response.model.name} v${ra.response.model.version}`, spread(ra.response.grasps)],
+                          [`B: ${rb.response.model.name} v${rb.response.model.version}`, spread(rb.response.grasps)]]);
 }
 
 /** Orbiting one view moves the others the same way (same volume, same viewpoint). */
@@ -721,13 +723,18 @@ async function temperatureSweep() {
     if (k === 0) remember(request, response);
   }
   linkCameras(state.views);
-  const rows = state.sweep.map((s) => `<tr><td>${s.temperature}</td><td>${s.grasps}</td>` +
+  spreadTable("temperature", state.sweep.map((s) => [s.temperature, s]));
+  $("sweep-table").append(spreadChart(state.sweep));
+}
+
+/** The spread figures of several answers, one row each ([label, spread] pairs). */
+function spreadTable(what, rows) {
+  const body = rows.map(([label, s]) => `<tr><td>${label}</td><td>${s.grasps}</td>` +
     `<td>${s.distinct_centres}</td><td>${s.position_spread_mm.toFixed(1)}</td>` +
     `<td>${s.approach_spread_deg.toFixed(1)}</td><td>${s.grasps ? s.mean_quality.toFixed(3) : "-"}</td></tr>`);
-  $("sweep-table").innerHTML = "<table><thead><tr><th>temperature</th><th>grasps</th>" +
+  $("sweep-table").innerHTML = `<table><thead><tr><th>${what}</th><th>grasps</th>` +
     "<th>distinct centres</th><th>position spread mm (RMS)</th><th>approach spread deg (mean)</th>" +
-    `<th>mean quality</th></tr></thead><tbody>${rows.join("")}</tbody></table>`;
-  $("sweep-table").append(spreadChart(state.sweep));
+    `<th>mean quality</th></tr></thead><tbody>${body.join("")}</tbody></table>`;
 }
 
 const SPREAD_SERIES = [["distinct_centres", "distinct centres", "#1f77b4"],
