@@ -44,7 +44,7 @@ from vgiga_client.types import (
     VersionChange,
 )
 from vgiga_proto import oip_pb2, oip_pb2_grpc, vgiga_pb2, vgiga_pb2_grpc
-from vgiga_proto.request import FIELDS, FieldError, plain_value
+from vgiga_proto.request import FIELDS, KINDS, FieldError, plain_value
 
 T = TypeVar("T")
 INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1  # the wire type of the integer fields (gRPC)
@@ -286,11 +286,7 @@ class _Grpc:
         req = vgiga_pb2.DetectRequest(tsdf=vgiga_pb2.Tsdf(shape=list(grid.shape),
                                                           dtype="float32", data=grid.tobytes()))
         for k, v in fields.items():  # checked by `_field_value`: the wire's types
-            if FIELDS[k].kind == "vec3":
-                x, y, z = v
-                getattr(req, k).CopyFrom(vgiga_pb2.Vec3(x=x, y=y, z=z))
-            else:
-                setattr(req, k, v)
+            KINDS[FIELDS[k].kind].to_proto(req, k, v)
         md = [("x-request-id", request_id)] if request_id else None
         return _response_from_proto(self._call(self.stub.Detect, req, timeout, md))
 

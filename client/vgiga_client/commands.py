@@ -7,7 +7,7 @@ import argparse
 import os
 
 from vgiga.cli import add_command
-from vgiga_proto.request import FIELDS, FieldSpec
+from vgiga_proto.request import FIELDS, KINDS, FieldSpec
 
 
 def _server_args(p: argparse.ArgumentParser) -> None:
@@ -19,21 +19,11 @@ def _server_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timeout", type=float, default=30.0, help="deadline, s")
 
 
-_TYPES = {"int": int, "float": float, "str": str}
-
-
 def _field_arg(p: argparse.ArgumentParser, spec: FieldSpec) -> None:
-    """The option of one request field; unset, it leaves the server's default."""
-    help_text = spec.description.replace("%", "%%")
-    if spec.kind == "bool":
-        p.add_argument(spec.flag, dest=spec.name, action="store_const", const=True,
-                       default=None, help=help_text)
-    elif spec.kind == "vec3":
-        p.add_argument(spec.flag, dest=spec.name, type=float, nargs=3, default=None,
-                       metavar=("X", "Y", "Z"), help=help_text)
-    else:
-        p.add_argument(spec.flag, dest=spec.name, type=_TYPES[spec.kind], default=None,
-                       help=help_text)
+    """The option of one request field; unset (None), it leaves the server's default."""
+    shown = "" if spec.default is None else f"; unset: the server's default, {spec.default}"
+    p.add_argument(spec.flag, dest=spec.name, default=None,
+                   help=(spec.description + shown).replace("%", "%%"), **KINDS[spec.kind].cli)
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -12,8 +12,9 @@ Errors are `FieldError`s that name the field; the service answers them as
 
 Adding a request field is one entry in `FIELDS` (and the field in `vgiga.proto`'s
 `DetectRequest`, whose agreement with this table a test checks); a field of a new kind
-of value also needs its parser in `_PARSE`. The model core reads a `target="params"`
-field from `DetectParams`, a `target="volume"` field from `TsdfVolume`.
+of value also needs one entry in `KINDS` (its parser, JSON schema, command-line option
+and proto form). The model core reads a `target="params"` field from `DetectParams`, a
+`target="volume"` field from `TsdfVolume`; a "route" field is `DetectRequest`'s.
 """
 
 from __future__ import annotations
@@ -190,10 +191,60 @@ def _as_vec3(spec: FieldSpec, name: str, value: Any,
     return (parts[0], parts[1], parts[2])
 
 
-# Each kind's parser: (spec, the name to blame, value, from_text) -> the value's type.
-# Ranges of scalars are checked after it (a vec3 checks each component itself).
-_PARSE: dict[str, Callable[[FieldSpec, str, Any, bool], Any]] = {
-    "int": _as_int, "float": _as_float, "bool": _as_bool, "str": _as_str, "vec3": _as_vec3,
+def _plain_vec3(spec: FieldSpec, value: Any) -> tuple[float, float, float]:
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError):
+        raise FieldError(spec.name, f"must be 3 numbers (x, y, z), got {value!r}") from None
+    if arr.shape != (3,) or arr.dtype.kind not in "iuf":
+        raise FieldError(spec.name, f"must be 3 numbers (x, y, z), got {value!r}")
+    return (float(arr[0]), float(arr[1]), float(arr[2]))
+
+
+def _plain_str(spec: FieldSpec, value: Any) -> str:
+    if not isinstance(value, str):
+        raise FieldError(spec.name, f"must be a model name (a string), got {value!r}")
+    return value
+
+
+def _vec3_to_proto(message: Any, name: str, value: tuple[float, float, float]) -> None:
+    sub = getattr(message, name)
+    sub.SetInParent()  # present even when every component is 0
+    sub.x, sub.y, sub.z = value
+
+
+@dataclass(frozen=True)
+class KindSpec:
+    """One kind of request value: how every layer reads, describes and carries it.
+
+    parse(spec, name to blame, value, from_text): the value as the service takes it
+    (JSON, proto, or text when from_text), type checked; for a `ranged` kind the
+    field's lo / hi are checked after it. plain(spec, value): a sender's value (numpy
+    types taken) as the plain Python value of the type, ranges left to the service
+    (default: numpy scalars as Python ones, then `parse`). json_schema: its JSON
+    schema. cli: the argparse keywords of its option. from_proto / to_proto: its value
+    in a `vgiga.v1.DetectRequest` field (default: the field's own value).
+    """
+
+    parse: Callable[[FieldSpec, str, Any, bool], Any]
+    json_schema: Mapping[str, Any]
+    cli: Mapping[str, Any]
+    ranged: bool = False
+    plain: Callable[[FieldSpec, Any], Any] | None = None
+    from_proto: Callable[[Any], Any] = lambda value: value
+    to_proto: Callable[[Any, str, Any], None] = setattr
+
+
+KINDS: dict[str, KindSpec] = {
+    "int": KindSpec(_as_int, {"type": "integer"}, {"type": int}, ranged=True),
+    "float": KindSpec(_as_float, {"type": "number"}, {"type": float}, ranged=True),
+    "bool": KindSpec(_as_bool, {"type": "boolean"}, {"action": "store_const", "const": True}),
+    "str": KindSpec(_as_str, {"type": "string"}, {"type": str}, plain=_plain_str),
+    "vec3": KindSpec(_as_vec3, {"type": "array", "items": {"type": "number"}, "minItems": 3,
+                                "maxItems": 3},
+                     {"type": float, "nargs": 3, "metavar": ("X", "Y", "Z")},
+                     plain=_plain_vec3, from_proto=lambda v: (v.x, v.y, v.z),
+                     to_proto=_vec3_to_proto),
 }
 
 
@@ -202,8 +253,9 @@ def parse_value(spec: FieldSpec, value: Any, *, from_text: bool = False,
     """One field's value, type and range checked. `from_text`: `value` may be text (a
     query parameter, an OIP string parameter). `where` prefixes the field name in errors."""
     name = f"{where}{spec.name}"
-    out = _PARSE[spec.kind](spec, name, value, from_text)
-    if spec.kind in ("int", "float"):
+    kind = KINDS[spec.kind]
+    out = kind.parse(spec, name, value, from_text)
+    if kind.ranged:
         _check_range(spec, name, out)
     return out
 
@@ -230,21 +282,12 @@ def plain_value(spec: FieldSpec, value: Any) -> Any:
     """A sender's value (numpy scalars and arrays taken as their values) as the plain
     Python value of the field's type, with the words the service uses for a wrong type;
     ranges are left to the service."""
-    if spec.kind == "vec3":
-        try:
-            arr = np.asarray(value)
-        except (TypeError, ValueError):
-            raise FieldError(spec.name, f"must be 3 numbers (x, y, z), got {value!r}") from None
-        if arr.shape != (3,) or arr.dtype.kind not in "iuf":
-            raise FieldError(spec.name, f"must be 3 numbers (x, y, z), got {value!r}")
-        return tuple(float(c) for c in arr)
+    kind = KINDS[spec.kind]
+    if kind.plain is not None:
+        return kind.plain(spec, value)
     if isinstance(value, np.generic):
         value = value.item()
-    if spec.kind == "str":
-        if not isinstance(value, str):
-            raise FieldError(spec.name, f"must be a model name (a string), got {value!r}")
-        return value
-    return _PARSE[spec.kind](spec, spec.name, value, False)
+    return kind.parse(spec, spec.name, value, False)
 
 
 def check_in_core(spec: FieldSpec, value: Any) -> str | None:

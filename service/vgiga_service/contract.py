@@ -221,7 +221,7 @@ def request_from_proto(msg: vgiga_pb2.DetectRequest) -> DetectRequest:
     for name, spec in FIELDS.items():
         if msg.HasField(name):
             value = getattr(msg, name)
-            raw[name] = (value.x, value.y, value.z) if spec.kind == "vec3" else value
+            raw[name] = request.KINDS[spec.kind].from_proto(value)
     fields = parse_fields(raw, from_text=False)
     if not msg.HasField("tsdf"):
         raise invalid("tsdf", "is required (shape [40, 40, 40], dtype float32, 256000 bytes)")
@@ -272,10 +272,6 @@ def check_request_id(value: str | None, new: Callable[[], str]) -> str:
 
 def request_json_schema() -> dict:
     """JSON schema of the REST JSON body, built from `FIELDS` (for the OpenAPI docs)."""
-    types = {"int": {"type": "integer"}, "float": {"type": "number"},
-             "bool": {"type": "boolean"}, "str": {"type": "string"},
-             "vec3": {"type": "array", "items": {"type": "number"}, "minItems": 3,
-                      "maxItems": 3}}
     props: dict[str, Any] = {
         "tsdf": {
             "type": "object", "required": ["shape", "dtype", "data"],
@@ -293,10 +289,10 @@ def request_json_schema() -> dict:
         },
     }
     for spec in FIELDS.values():
-        p = dict(types[spec.kind], description=spec.description)
+        p = dict(request.KINDS[spec.kind].json_schema, description=spec.description)
         if spec.default is not None:
             p["default"] = list(spec.default) if spec.kind == "vec3" else spec.default
-        if spec.kind in ("int", "float"):
+        if request.KINDS[spec.kind].ranged:
             if spec.lo is not None:
                 p["exclusiveMinimum" if spec.lo_open else "minimum"] = spec.lo
             if spec.hi is not None:
