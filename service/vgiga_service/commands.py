@@ -43,6 +43,9 @@ def register(add: Callable[..., argparse.ArgumentParser]) -> None:
                    help="SIGTERM waits this long for requests in flight (VGIGA_DRAIN_TIMEOUT_S)")
     p.add_argument("--torch-threads", type=int, default=None,
                    help="torch intra-op threads, 0 = torch's default (VGIGA_TORCH_THREADS)")
+    p.add_argument("--no-viewer", dest="viewer", action="store_const", const=False,
+                   default=None, help="do not serve the browser viewer at /viewer "
+                   "(VGIGA_VIEWER=0; default on)")
     p.add_argument("--load-timeout-s", type=float, default=None,
                    help="deadline for loading and verifying one model version in its check "
                    "process (VGIGA_LOAD_TIMEOUT_S; default 60)")

@@ -38,6 +38,8 @@ class Settings:
     grpc_max_connection_age_s: float = 300.0  # VGIGA_GRPC_MAX_CONNECTION_AGE_S
     torch_threads: int = 0  # VGIGA_TORCH_THREADS: 0 = torch's default
     log_level: str = "info"  # VGIGA_LOG_LEVEL
+    # VGIGA_VIEWER: serve the browser viewer at GET /viewer (0 = off: those routes answer 404)
+    viewer: bool = True
     # VGIGA_LOAD_TIMEOUT_S / VGIGA_LOAD_MEMORY_MB: the deadline and the address-space
     # bound of the child process that loads and verifies each model version before the
     # server loads it (vgiga_service.loadguard; a shipped version needs 4-18 s, < 1000 MiB)
@@ -91,6 +93,13 @@ class Settings:
 
 def _convert(name: str, type_name: object, raw: str) -> object:
     kind = str(type_name)
+    if kind.startswith("bool"):
+        flag = raw.strip().lower()
+        if flag in ("1", "true", "yes", "on"):
+            return True
+        if flag in ("0", "false", "no", "off"):
+            return False
+        raise ValueError(f"VGIGA_{name.upper()}={raw!r} is not a switch (use 1 or 0)")
     try:
         if kind.startswith("int"):
             return int(raw)
