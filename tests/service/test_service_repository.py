@@ -30,7 +30,14 @@ from vgiga.checkpoint import (
     meta_shapes,
     safetensors_header,
 )
-from vgiga.config import INFERENCE_RANGES, MODEL_RANGES, InferenceConfig, ModelConfig
+from vgiga.config import (
+    INFERENCE_RANGES,
+    MODEL_CONFIGS,
+    MODEL_RANGES,
+    InferenceConfig,
+    ModelConfig,
+    from_dict,
+)
 from vgiga.grasps import DetectParams, TsdfVolume
 from vgiga_service.engine import InferenceEngine
 from vgiga_service.errors import ServiceError
@@ -63,13 +70,21 @@ def hostile_copy(src: Path, dst: Path, key: str) -> Path:
 
 
 def test_every_numeric_config_value_has_a_range() -> None:
-    for cls, ranges in ((ModelConfig, MODEL_RANGES), (InferenceConfig, INFERENCE_RANGES)):
+    """Each model's own config class and the inference config: every int or float field
+    has a range (latent_block's, [0, n_blocks - 1], is its class's own check), every range
+    names a field of some class, and the defaults lie inside."""
+    covered: set[str] = set()
+    for cls, ranges in [*((c, MODEL_RANGES) for c in MODEL_CONFIGS.values()),
+                        (InferenceConfig, INFERENCE_RANGES)]:
         hints = typing.get_type_hints(cls)
         numeric = {f.name for f in dataclasses.fields(cls) if hints[f.name] in (int, float)}
-        assert numeric == set(ranges), cls.__name__
+        assert numeric - {"latent_block"} <= set(ranges), cls.__name__
+        covered |= numeric
         default = cls()
-        for key, (lo, hi) in ranges.items():  # the defaults lie inside
-            assert lo <= getattr(default, key) <= hi, key
+        for key in numeric & set(ranges):
+            lo, hi = ranges[key]
+            assert lo <= getattr(default, key) <= hi, (cls.__name__, key)
+    assert set(MODEL_RANGES) | set(INFERENCE_RANGES) <= covered
 
 
 @pytest.mark.parametrize("key", sorted(HOSTILE))
@@ -97,7 +112,7 @@ def test_header_shapes_are_compared_with_a_meta_model_and_the_size_limit_holds(
         tmp_path: Path) -> None:
     good = write_version(tmp_path, "vgiga", 1, seed=0)
     cfg = json.loads((good / CONFIG).read_text())
-    shapes, n = meta_shapes(ModelConfig(**{k: v for k, v in cfg["model_config"].items()}))
+    shapes, n = meta_shapes(from_dict(ModelConfig, cfg["model_config"]))
     header = safetensors_header(good / WEIGHTS)
     assert {k: s for k, (_, s) in header.items()} == shapes
     assert json.loads((good / "model_card.json").read_text())["parameters"] == n
