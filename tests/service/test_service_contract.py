@@ -193,12 +193,12 @@ def test_the_repository_serves_any_family_that_implements_the_interface(
 
 
 def test_the_sdk_and_the_cli_take_exactly_the_declared_fields() -> None:
-    from vgiga import cli
+    from vgiga_cli import app
 
     with Client("http://127.0.0.1:9") as c, pytest.raises(
             TypeError, match="unexpected keyword argument 'max_grasp'"):
         c.detect(demo_tsdf(), max_grasp=3)  # refused before anything is sent
-    parser = cli.build_parser()
+    parser = app.build_parser()
     args = parser.parse_args(["detect", "t.npy", "--origin", "1", "2", "3", "--max-grasps",
                               "4", "--include-mesh", "--model", "giga"])
     given = {name: getattr(args, name) for name in FIELDS}
