@@ -51,7 +51,6 @@ class FieldError(ValueError):
         self.problem = problem
 
 
-Kind = Literal["int", "float", "bool", "str", "vec3"]
 Target = Literal["volume", "params", "route"]
 
 
@@ -59,7 +58,7 @@ Target = Literal["volume", "params", "route"]
 class FieldSpec:
     """One request field.
 
-    kind: the value's type. target: what it tunes: the grid's placement ("volume":
+    kind: the value's type, a key of `KINDS`. target: what it tunes: the grid's placement ("volume":
     `TsdfVolume`), the detection ("params": `DetectParams`), or which model answers
     ("route"). lo / hi: the range a request may use (lo_open: lo itself is not allowed).
     hi_in_core: hi is part of the value's meaning (a probability's 1), so in-process
@@ -67,7 +66,7 @@ class FieldSpec:
     """
 
     name: str
-    kind: Kind
+    kind: str
     target: Target
     description: str
     default: Any = None
@@ -106,11 +105,6 @@ FIELDS: dict[str, FieldSpec] = {
                   False),
     )
 }
-
-
-def defaults(target: Target) -> dict[str, Any]:
-    """The default of every field of one target, by name."""
-    return {n: s.default for n, s in FIELDS.items() if s.target == target}
 
 
 # --- values as a request carries them ----------------------------------------------------
