@@ -6,10 +6,13 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from vgiga_client.types import Grasp, Quaternion, Vec3
 from vgiga_sim.camera import CameraIntrinsic, eval_side_view
 from vgiga_sim.viewer_rounds import FORMAT, camera_entry, grasp_entry, grid_entry, grid_from_entry
+
+pytestmark = pytest.mark.quick
 
 
 def test_grid_round_trip_is_exact() -> None:

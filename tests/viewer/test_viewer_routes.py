@@ -63,6 +63,7 @@ def test_page_assets_and_examples_are_served(viewer_server) -> None:
     assert "known: " in missing.json()["error"]["message"]
 
 
+@pytest.mark.quick
 def test_examples_are_small_and_lossless() -> None:
     index = json.loads((EXAMPLES / "index.json").read_text())
     for e in index["examples"]:
@@ -72,6 +73,7 @@ def test_examples_are_small_and_lossless() -> None:
         assert grid.dtype == np.float32 and grid.min() >= 0 and grid.max() <= 1
 
 
+@pytest.mark.quick
 def test_vendored_three_is_pinned_with_its_licence() -> None:
     vendor = ASSETS / "vendor"
     version = (vendor / "THREE_VERSION").read_text().strip()
