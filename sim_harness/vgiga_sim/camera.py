@@ -141,3 +141,37 @@ def random_side_view(rng: np.random.Generator) -> Transform:
     theta = rng.uniform(np.pi / 4, 5 * np.pi / 12)
     phi = rng.uniform(-5 * np.pi / 8, -3 * np.pi / 8)
     return camera_on_sphere(SIDE_VIEW_ORIGIN, r, theta, phi)
+
+
+# Observation views beyond the training side view, for `--view`: the cap of the
+# any-view protocols that later work evaluates GIGA-style models with (one camera
+# anywhere above the workspace, looking at it). The cap is centred on the side view's
+# target (0.15, 0.15, 0.10): r ~ U(0.48, 0.72) m (the data-generation range), polar angle
+# theta ~ U(0, pi/3) from +z (straight above down to 30 degrees of elevation, the side
+# view's), azimuth phi ~ U(0, 2 pi). The side view lies on the cap's rim.
+VIEW_KINDS = ("side", "random", "multi")
+CAP_THETA_MAX = np.pi / 3
+MULTI_VIEWS = 3
+
+
+def random_cap_view(rng: np.random.Generator, phi: float | None = None) -> Transform:
+    """One camera on the cap above the workspace (above), looking at its centre."""
+    r = rng.uniform(1.6, 2.4) * grid.SIZE
+    theta = rng.uniform(0.0, CAP_THETA_MAX)
+    phi = rng.uniform(0.0, 2 * np.pi) if phi is None else phi
+    return camera_on_sphere(SIDE_VIEW_ORIGIN, r, theta, phi)
+
+
+def observation_views(kind: str, rng: np.random.Generator) -> list[Transform]:
+    """The views one observation fuses: `side` (GIGA's evaluation side view, what the
+    shipped models were trained on), `random` (one cap view) or `multi` (MULTI_VIEWS
+    cap views at evenly spaced azimuths from a random start)."""
+    if kind == "side":
+        return [eval_side_view()]
+    if kind == "random":
+        return [random_cap_view(rng)]
+    if kind == "multi":
+        start = rng.uniform(0.0, 2 * np.pi)
+        return [random_cap_view(rng, start + 2 * np.pi * k / MULTI_VIEWS)
+                for k in range(MULTI_VIEWS)]
+    raise ValueError(f"unknown view {kind!r}; known: {', '.join(VIEW_KINDS)}")

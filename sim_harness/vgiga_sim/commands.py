@@ -57,6 +57,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--noise", default="dex",
                    help="depth noise of the stored side-view TSDF: dex, trans, norm or none")
     p.add_argument("--seed", type=int, default=0, help="master seed of every scene")
+    p.add_argument("--view", default="side", choices=["side", "random", "multi"],
+                   help="camera of the stored observation: side (the evaluation side view, "
+                        "default), random (one camera on the cap above the workspace) or "
+                        "multi (three cap views fused); see docs/dataset_format.md")
     p.add_argument("--occ-points", type=int, default=20000,
                    help="occupancy samples stored per scene")
     p.add_argument("--resume", action="store_true",

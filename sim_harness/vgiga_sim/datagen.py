@@ -78,12 +78,15 @@ class GenerateConfig:
     noise: str = "dex"
     occ_points: int = OCC_POINTS
     sampling_views: int = SAMPLING_VIEWS
+    view: str = "side"  # the stored observation: camera.VIEW_KINDS
 
     def resolved(self) -> GenerateConfig:
         """A copy with the object set filled in and every field checked."""
         kind = get_scene_kind(self.scene_kind)  # KeyError lists the known kinds
         if self.noise not in NOISE_KINDS:
             raise ValueError(f"unknown noise {self.noise!r}; known: {', '.join(NOISE_KINDS)}")
+        if self.view not in camera.VIEW_KINDS:
+            raise ValueError(f"unknown view {self.view!r}; known: {', '.join(camera.VIEW_KINDS)}")
         for name in ("num_scenes", "grasps_per_scene", "occ_points", "sampling_views"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -92,7 +95,7 @@ class GenerateConfig:
         object_set = self.object_set or kind.default_train_set
         return GenerateConfig(self.scene_kind, object_set, self.master_seed, self.num_scenes,
                               self.grasps_per_scene, self.noise, self.occ_points,
-                              self.sampling_views)
+                              self.sampling_views, self.view)
 
 
 def scene_id(master_seed: int, index: int) -> str:
@@ -111,12 +114,15 @@ class SceneSeeds:
     noise: np.random.Generator  # depth noise of the stored side view (facts §3.6)
     grasps: np.random.Generator  # grasp point sampling
     occupancy: np.random.Generator  # occupancy sample points
+    observe: np.random.Generator  # the stored observation's camera poses (`view`)
 
     @classmethod
     def derive(cls, master_seed: int, index: int, attempt: int) -> SceneSeeds:
         ss = np.random.SeedSequence([master_seed, index, attempt])
         world_seed = int(ss.generate_state(1, np.uint32)[0])
         streams = [np.random.default_rng(s) for s in ss.spawn(5)]
+        # Spawned after the first five, so adding it changed none of their streams.
+        streams.append(np.random.default_rng(ss.spawn(1)[0]))
         return cls(world_seed, *streams)
 
 
@@ -361,8 +367,9 @@ class SceneMaker:
         else:
             raise SceneGenerationError(
                 f"scene {index}: {MAX_SCENE_ATTEMPTS} attempts all left an empty scene")
-        side = camera.eval_side_view()
-        volumes, _ = tsdf.observe(self.world.client, [side], noise=cfg.noise, rng=seeds.noise)
+        observed = camera.observation_views(cfg.view, seeds.observe)
+        volumes, _ = tsdf.observe(self.world.client, observed, noise=cfg.noise,
+                                  rng=seeds.noise)
         side_tsdf = volumes[0].get_grid()
         t_rendered = time.perf_counter()
 
@@ -399,7 +406,9 @@ class SceneMaker:
             "quat": _yaw_quats(base_quats, k_best).astype(np.float32),
             "width": np.array([s[2] for s in singles], dtype=np.float16),
             "seed": np.array([cfg.master_seed, index, attempt], dtype=np.int64),
-            "side_extrinsic": np.asarray(side.to_list(), dtype=np.float32),
+            "side_extrinsic": np.asarray(observed[0].to_list(), dtype=np.float32),
+            "observe_extrinsics": np.asarray([v.to_list() for v in observed],
+                                             dtype=np.float32),
             "sampling_extrinsics": np.asarray([v.to_list() for v in views], dtype=np.float32),
         }
         buf = io.BytesIO()

@@ -45,7 +45,9 @@ MAX_RETRIES = 2  # a scene whose worker crashes or raises is tried at most 1 + t
 # Keys of GenerateConfig a resumed run must share with the dataset it continues;
 # num_scenes may grow (more scenes from the same seeds).
 CONFIG_KEYS = ("scene_kind", "object_set", "master_seed", "grasps_per_scene", "noise",
-               "occ_points", "sampling_views")
+               "occ_points", "sampling_views", "view")
+# Keys that datasets made before the key existed lack, with the value they were made with.
+_CONFIG_BEFORE = {"view": "side"}
 
 
 class DatasetError(RuntimeError):
@@ -107,7 +109,8 @@ class Dataset:
                     f"--resume: {manifest} is not the manifest of a `vgiga generate` run (it "
                     "has no config; a merged dataset cannot be continued): generate into "
                     "another --out and merge again")
-            differ = [k for k in CONFIG_KEYS if old["config"].get(k) != asdict(self.config)[k]]
+            differ = [k for k in CONFIG_KEYS
+                      if old["config"].get(k, _CONFIG_BEFORE.get(k)) != asdict(self.config)[k]]
             if differ:
                 raise DatasetError(
                     f"--resume: {self.root} was made with a different "
@@ -188,7 +191,7 @@ class Dataset:
             "scene_seed": "numpy SeedSequence([master_seed, index, attempt])",
             "grasps_per_scene": cfg.grasps_per_scene, "yaws": YAW_COUNT,
             "occ_points": cfg.occ_points, "sampling_views": cfg.sampling_views,
-            "scenes_requested": cfg.num_scenes, **c,
+            "view": cfg.view, "scenes_requested": cfg.num_scenes, **c,
             "failed_scenes": dict(sorted(self.failed.items())),
             "complete": c["scenes"] >= cfg.num_scenes,
             "bytes": self.bytes,
@@ -484,13 +487,15 @@ def generate_command(args: argparse.Namespace) -> int:
             return 2
     scenes = -(-args.grasps // args.grasps_per_scene)
     config = GenerateConfig(args.scene, args.objects, args.seed, scenes,
-                            args.grasps_per_scene, args.noise, args.occ_points)
+                            args.grasps_per_scene, args.noise, args.occ_points,
+                            view=args.view)
     command = shlex.join(
         ["vgiga", "generate", "--scene", args.scene, "--grasps", str(args.grasps),
          "--grasps-per-scene", str(args.grasps_per_scene), "--seed", str(args.seed),
          # the folder's name, not this machine's path: manifests are committed and ship
          # inside model cards
          "--noise", args.noise, "--occ-points", str(args.occ_points),
+         *(["--view", args.view] if args.view != "side" else []),
          "--out", Path(args.out).resolve().name]
         + (["--objects", args.objects] if args.objects else [])
         + (["--ray", args.ray] if args.ray else []))

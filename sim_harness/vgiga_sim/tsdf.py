@@ -1,10 +1,13 @@
-"""TSDF fusion with Open3D (facts §2.2-§2.4): the 40^3 network input in the wire
-encoding, and the zero-crossing point cloud (with normals) of a 120^3 volume.
+"""TSDF volumes of the simulator: the 40^3 network input in the wire encoding, and the
+zero-crossing point cloud (with normals) of a 120^3 volume.
 
-This is the only module that imports Open3D. The volume covers the workspace cube
-[0, 0.3]^3 with its corner at the world origin; voxel (i, j, k) is centred at
-(i + 0.5, j + 0.5, k + 0.5) * voxel_size, the `vgiga_proto.grid` convention, which is
-Open3D's own, so no shift is applied.
+Fusion is `vgiga_proto.fusion`, the implementation the service fuses depth requests
+with, so a depth image sent to the server and the same image fused here give the same
+grid. It reproduces Open3D's UniformTSDFVolume, which VGN and GIGA (and this project's
+earlier datasets and shipped models) fused with; tests/sim/test_sim_fusion.py checks the
+two against each other. The volume covers the workspace cube [0, 0.3]^3 with its corner
+at the world origin; voxel (i, j, k) is centred at (i + 0.5, j + 0.5, k + 0.5) *
+voxel_size, the `vgiga_proto.grid` convention.
 """
 
 from __future__ import annotations
@@ -13,14 +16,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import open3d as o3d
 
 from vgiga_proto import grid
+from vgiga_proto.fusion import TRUNCATION_VOXELS, Intrinsics, TsdfFusion
 from vgiga_sim.camera import FAR, CameraIntrinsic, render
 from vgiga_sim.noise import apply_noise
 from vgiga_sim.transform import Transform
 
-TRUNCATION_VOXELS = 4
 CLOUD_RESOLUTION = 120
 
 
@@ -32,49 +34,35 @@ class TSDFVolume:
         self.resolution = int(resolution)
         self.voxel_size = self.size / self.resolution
         self.sdf_trunc = TRUNCATION_VOXELS * self.voxel_size
-        self._volume = o3d.pipelines.integration.UniformTSDFVolume(
-            length=self.size, resolution=self.resolution, sdf_trunc=self.sdf_trunc,
-            color_type=o3d.pipelines.integration.TSDFVolumeColorType.NoColor)
+        self._fusion = TsdfFusion(self.resolution, self.size, TRUNCATION_VOXELS)
 
     def integrate(self, depth: np.ndarray, intr: CameraIntrinsic, extrinsic: Transform
                   ) -> None:
         """Fuse one depth image (H, W) float32 metres seen from T_cam_world `extrinsic`.
-        Depths >= 2.0 m (background) are ignored."""
-        depth = np.ascontiguousarray(depth, dtype=np.float32)
-        if depth.shape != (intr.height, intr.width):
-            raise ValueError(f"depth image has shape {depth.shape}, the camera is "
-                             f"{intr.height}x{intr.width}")
-        rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
-            o3d.geometry.Image(np.zeros_like(depth)), o3d.geometry.Image(depth),
-            depth_scale=1.0, depth_trunc=FAR, convert_rgb_to_intensity=False)
-        o3d_intr = o3d.camera.PinholeCameraIntrinsic(
-            intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
-        self._volume.integrate(rgbd, o3d_intr, extrinsic.as_matrix())
+        Depths above 2.0 m (background) are ignored."""
+        self._fusion.integrate(depth, Intrinsics(intr.fx, intr.fy, intr.cx, intr.cy,
+                                                 intr.width, intr.height),
+                               extrinsic.as_matrix(), max_depth=FAR)
 
     def tsdf_and_weight(self) -> tuple[np.ndarray, np.ndarray]:
         """Raw truncated distances in [-1, 1] (units of the truncation, + = free space)
         and integration weights, both (R, R, R) indexed [x, y, z]."""
-        values = np.asarray(self._volume.extract_volume_tsdf())
-        shape = (self.resolution,) * 3
-        return values[:, 0].reshape(shape), values[:, 1].reshape(shape)
+        return self._fusion.tsdf.copy(), self._fusion.weight.copy()
 
     def get_grid(self) -> np.ndarray:
         """The volume in the wire encoding of `vgiga_proto.grid.encode_tsdf`:
         float32 (R, R, R), 0 = unobserved / far free space / deep interior, 0.5 = surface."""
-        tsdf, weight = self.tsdf_and_weight()
-        return grid.encode_tsdf(tsdf, weight)
+        return self._fusion.get_grid()
 
     def get_cloud(self, crop: bool = True) -> PointCloud:
         """Zero-crossing points of the TSDF with outward normals (toward free space),
         cropped to the valid volume `grid.VALID_LOWER`..`grid.VALID_UPPER` by default
         (this removes the table)."""
-        pc = self._volume.extract_point_cloud()
-        points = np.asarray(pc.points)
-        normals = np.asarray(pc.normals) if pc.has_normals() else np.zeros_like(points)
+        points, normals = self._fusion.extract_points()
         if crop:
             keep = np.all((points >= grid.VALID_LOWER) & (points <= grid.VALID_UPPER), axis=1)
             points, normals = points[keep], normals[keep]
-        return PointCloud(points.copy(), normals.copy())
+        return PointCloud(points, normals)
 
 
 @dataclass(frozen=True)

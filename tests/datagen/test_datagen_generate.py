@@ -73,7 +73,7 @@ def test_files_match_the_documented_format(one_worker):
     assert sorted(data) == ["000000-0000000", "000000-0000001"]
     doc = documented_keys()
     assert {"tsdf", "occ_points", "occ_labels", "yaw_outcome", "label", "quat"} <= set(doc)
-    dims = {"M": M, "G": G, "K": YAW_COUNT, "V": 6}
+    dims = {"M": M, "G": G, "K": YAW_COUNT, "V": 6, "O": 1}
     for arrays, spec_json in data.values():
         assert set(arrays) == set(doc)
         for key, (dtype, shape) in doc.items():
