@@ -27,6 +27,7 @@ if TYPE_CHECKING:
         VgigaError,
     )
     from vgiga_client.types import (
+        DepthView,
         DetectResponse,
         Grasp,
         Mesh,
@@ -47,13 +48,13 @@ _WHERE = {
         "NotFound", "PermissionDenied", "RequestTooLarge", "ServerError", "Unauthenticated",
         "Unavailable", "VgigaError")},
     **{name: "types" for name in (
-        "DetectResponse", "Grasp", "Mesh", "ModelInfo", "ModelList", "ModelRef",
+        "DepthView", "DetectResponse", "Grasp", "Mesh", "ModelInfo", "ModelList", "ModelRef",
         "ModelVersionInfo", "Quaternion", "ReloadResult", "Vec3", "VersionChange")},
 }
 
 __all__ = [
-    "CheckpointRejected", "Client", "ConnectionFailed", "DeadlineExceeded", "DetectResponse",
-    "Grasp", "InvalidRequest", "Mesh", "ModelInfo", "ModelList", "ModelRef",
+    "CheckpointRejected", "Client", "ConnectionFailed", "DeadlineExceeded", "DepthView",
+    "DetectResponse", "Grasp", "InvalidRequest", "Mesh", "ModelInfo", "ModelList", "ModelRef",
     "ModelVersionInfo", "NotFound", "PermissionDenied", "Quaternion", "ReloadResult",
     "RequestTooLarge", "ServerError", "Unauthenticated", "Unavailable", "Vec3",
     "VersionChange", "VgigaError",

@@ -13,7 +13,7 @@ import numpy as np
 
 from vgiga_client.client import Client
 from vgiga_client.errors import VgigaError
-from vgiga_client.types import DetectResponse, ModelList
+from vgiga_client.types import DepthView, DetectResponse, ModelList
 
 
 def load_tsdf(path: Path) -> np.ndarray:
@@ -38,6 +38,48 @@ def load_tsdf(path: Path) -> np.ndarray:
     return data.astype(np.float32)
 
 
+def _json_file(path: str, what: str) -> dict:
+    try:
+        obj = json.loads(Path(path).read_text())
+    except OSError as exc:
+        raise ValueError(f"{what} {path}: {exc.strerror or exc}") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{what} {path}: not JSON ({exc})") from None
+    if not isinstance(obj, dict):
+        raise ValueError(f"{what} {path}: must be a JSON object")
+    return obj
+
+
+def load_views(args: argparse.Namespace) -> tuple[list[DepthView], dict]:
+    """The --depth / --intrinsics / --camera-pose views and the --workspace pose."""
+    n = len(args.depth)
+    if len(args.intrinsics) != n or len(args.camera_pose) != n:
+        raise ValueError(f"give one --intrinsics and one --camera-pose per --depth ({n} "
+                         f"--depth, {len(args.intrinsics)} --intrinsics, "
+                         f"{len(args.camera_pose)} --camera-pose)")
+    if args.workspace is None:
+        raise ValueError("--workspace W.json is required with --depth: the grid's corner in "
+                         "your frame")
+    views = []
+    for d, k, p in zip(args.depth, args.intrinsics, args.camera_pose, strict=True):
+        path = Path(d)
+        if not path.is_file():
+            raise ValueError(f"--depth {d}: no such file")
+        if path.suffix.lower() == ".png":
+            depth: np.ndarray | bytes = path.read_bytes()
+        else:
+            try:
+                depth = np.load(path, allow_pickle=False)
+            except (ValueError, OSError, EOFError) as exc:
+                raise ValueError(f"--depth {d}: not a .png or readable .npy ({exc})") from None
+        integer = isinstance(depth, bytes) or depth.dtype == np.uint16
+        scale = args.depth_scale if args.depth_scale is not None else (0.001 if integer
+                                                                       else None)
+        views.append(DepthView(_json_file(k, "--intrinsics"), _json_file(p, "--camera-pose"),
+                               depth, scale))
+    return views, _json_file(args.workspace, "--workspace")
+
+
 def _client(args: argparse.Namespace) -> Client:
     return Client(args.server, "grpc" if args.grpc or args.server.startswith("grpc://")
                   else "rest", timeout=args.timeout)
@@ -52,7 +94,8 @@ def _fail(exc: Exception) -> int:
 def format_grasps(resp: DetectResponse) -> str:
     m = resp.model
     lines = [f"model {m.name} version {m.version} ({m.digest[:12]}), {len(resp.grasps)} grasps, "
-             f"{resp.timing_ms.get('total', float('nan')):.1f} ms, request {resp.request_id}",
+             f"{resp.timing_ms.get('total', float('nan')):.1f} ms, request {resp.request_id}"
+             + (f", frame {resp.frame}" if resp.frame else ""),
              f"{'rank':>4} {'quality':>7}  {'x':>7} {'y':>7} {'z':>7}  "
              f"{'qx':>7} {'qy':>7} {'qz':>7} {'qw':>7}  {'width':>6}  center      sample"]
     for i, g in enumerate(resp.grasps):
@@ -65,23 +108,38 @@ def format_grasps(resp: DetectResponse) -> str:
 
 
 def detect(args: argparse.Namespace) -> int:
+    if (args.tsdf is None) == (not args.depth):
+        return _fail(ValueError("give a TSDF file or --depth (with --intrinsics, "
+                                "--camera-pose and --workspace), not both"
+                                if args.depth else "give a TSDF file or --depth images"))
+    if args.depth and (args.origin or args.voxel_size is not None):
+        return _fail(ValueError("--origin and --voxel-size go with a TSDF file; with --depth "
+                                "the --workspace pose places the grid"))
+    options = dict(model=args.model, version=args.version, num_samples=args.num_samples,
+                   max_grasps=args.max_grasps, min_quality=args.min_quality,
+                   temperature=args.temperature, seed=args.seed, timeout=args.timeout)
     try:
-        grid = load_tsdf(Path(args.tsdf))
+        if args.depth:
+            views, workspace = load_views(args)
+        else:
+            grid = load_tsdf(Path(args.tsdf))
     except (ValueError, OSError) as exc:
         return _fail(exc)
     try:
         with _client(args) as c:
-            resp = c.detect(grid, model=args.model, version=args.version,
-                            num_samples=args.num_samples, max_grasps=args.max_grasps,
-                            min_quality=args.min_quality, temperature=args.temperature,
-                            seed=args.seed, voxel_size=args.voxel_size,
-                            origin=tuple(args.origin) if args.origin else None,
-                            timeout=args.timeout)
+            if args.depth:
+                resp = c.detect_views(views, workspace, frame=args.frame, **options)
+            else:
+                resp = c.detect(grid, voxel_size=args.voxel_size,
+                                origin=tuple(args.origin) if args.origin else None, **options)
     except (VgigaError, ValueError) as exc:
         return _fail(exc)
     if args.json:
         d = dataclasses.asdict(resp)
         d.pop("mesh")
+        d.pop("tsdf")
+        if d["frame"] is None:
+            d.pop("frame")
         for g in d["grasps"]:
             g["position"] = dict(zip("xyz", g["position"], strict=True))
             g["orientation"] = dict(zip("xyzw", g["orientation"], strict=True))

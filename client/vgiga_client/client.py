@@ -31,6 +31,7 @@ import numpy as np
 from vgiga_client import errors
 from vgiga_client.http import HttpSession, Reply
 from vgiga_client.types import (
+    DepthView,
     DetectResponse,
     Grasp,
     Mesh,
@@ -44,6 +45,7 @@ from vgiga_client.types import (
     VersionChange,
 )
 from vgiga_proto import oip_pb2, oip_pb2_grpc, vgiga_pb2, vgiga_pb2_grpc
+from vgiga_proto.png import png_header
 
 T = TypeVar("T")
 _DETECT_FIELDS = ("origin", "voxel_size", "model", "version", "num_samples", "max_grasps",
@@ -92,6 +94,17 @@ def _field_value(name: str, value: Any) -> Any:
     return tuple(float(c) for c in arr)
 
 
+def _check_timeout(timeout: Any) -> float | None:
+    if timeout is None:
+        return None
+    if isinstance(timeout, bool) or not isinstance(timeout, int | float | np.number):
+        raise TypeError(f"timeout must be a number of seconds, got {timeout!r}")
+    if not timeout > 0:  # also NaN: a deadline that has already passed
+        raise errors.DeadlineExceeded(f"timeout={timeout!r} s: the deadline passed before "
+                                      "the request was sent", code="deadline_exceeded")
+    return float(timeout)
+
+
 def _wire_text(value: Any) -> str:
     """A field's value as query-string text that the server parses back to the same
     value (repr of a float round-trips exactly)."""
@@ -126,9 +139,14 @@ def _response_from_json(d: dict) -> DetectResponse:
     mesh = None
     if d.get("mesh"):
         mesh = _mesh(base64.b64decode(d["mesh"]["vertices"]), base64.b64decode(d["mesh"]["faces"]))
+    tsdf = None
+    if d.get("tsdf"):
+        tsdf = np.frombuffer(base64.b64decode(d["tsdf"]["data"]), dtype="<f4").reshape(
+            d["tsdf"]["shape"])
     return DetectResponse([_grasp_from_json(g) for g in d["grasps"]],
                           ModelRef(m["name"], int(m["version"]), m["digest"]),
-                          dict(d.get("timing_ms", {})), d.get("request_id", ""), mesh)
+                          dict(d.get("timing_ms", {})), d.get("request_id", ""), mesh,
+                          d.get("frame"), tsdf)
 
 
 def _response_from_proto(r: vgiga_pb2.DetectResponse) -> DetectResponse:
@@ -139,8 +157,11 @@ def _response_from_proto(r: vgiga_pb2.DetectResponse) -> DetectResponse:
                             g.width if g.HasField("width") else None, g.quality,
                             tuple(g.center), g.sample))
     mesh = _mesh(r.mesh.vertices, r.mesh.faces) if r.HasField("mesh") else None
+    tsdf = (np.frombuffer(r.tsdf.data, dtype="<f4").reshape(tuple(r.tsdf.shape))
+            if r.HasField("tsdf") else None)
     return DetectResponse(grasps, ModelRef(r.model.name, r.model.version, r.model.digest),
-                          dict(r.timing_ms), r.request_id, mesh)
+                          dict(r.timing_ms), r.request_id, mesh,
+                          r.frame if r.HasField("frame") else None, tsdf)
 
 
 def _version_from_json(v: dict) -> ModelVersionInfo:
@@ -158,6 +179,78 @@ def _model_from_proto(m: vgiga_pb2.ModelInfo) -> ModelInfo:
         ModelVersionInfo(v.version, v.digest, v.predicts_width, v.stochastic,
                          json.loads(v.card_json or "{}"), json.loads(v.config_json or "{}"))
         for v in m.versions])
+
+
+def _pose(value: Any, name: str) -> dict:
+    """A pose as the wire's {"position": {x, y, z}, "orientation": {x, y, z, w}}, from that
+    form or from a pair (xyz, xyzw) of sequences or arrays."""
+    if isinstance(value, dict) and set(value) == {"position", "orientation"}:
+        pos, rot = value["position"], value["orientation"]
+        if isinstance(pos, dict) and isinstance(rot, dict):
+            try:
+                return {"position": {k: float(pos[k]) for k in "xyz"},
+                        "orientation": {k: float(rot[k]) for k in "xyzw"}}
+            except (KeyError, TypeError, ValueError):
+                pass
+        value = (pos, rot)
+    try:
+        p, q = (np.asarray(v, dtype=np.float64) for v in value)
+    except (TypeError, ValueError):
+        p = q = np.zeros(0)
+    if p.shape != (3,) or q.shape != (4,):
+        raise _bad(name, "a pose: {'position': {x, y, z}, 'orientation': {x, y, z, w}} or "
+                   "(xyz, xyzw)", value)
+    return {"position": dict(zip("xyz", map(float, p), strict=True)),
+            "orientation": dict(zip("xyzw", map(float, q), strict=True))}
+
+
+def _image(view: DepthView, where: str) -> tuple[str, dict, bytes]:
+    """(kind "depth" or "points", {shape, dtype, encoding}, the bytes) of one view."""
+    if (view.depth is None) == (view.points is None):
+        raise errors.InvalidRequest(f"{where}.depth: give exactly one of depth or points",
+                                    code="invalid_argument", field=f"{where}.depth")
+    if view.points is not None:
+        arr = np.asarray(view.points)
+        if arr.dtype.kind != "f":
+            raise _bad(f"{where}.points", "a float array (H, W, 3) in metres", arr.dtype)
+        return "points", {"shape": list(arr.shape), "dtype": "float32", "encoding": "raw"}, \
+            np.ascontiguousarray(arr, dtype="<f4").tobytes()
+    if isinstance(view.depth, bytes | bytearray):
+        data = bytes(view.depth)
+        try:
+            width, height, _, _ = png_header(data)
+        except ValueError:
+            raise _bad(f"{where}.depth", "an array or the bytes of a 16-bit PNG file",
+                       data[:16]) from None
+        return "depth", {"shape": [height, width], "dtype": "uint16", "encoding": "png"}, data
+    arr = np.asarray(view.depth)
+    if arr.dtype == np.uint16:
+        return "depth", {"shape": list(arr.shape), "dtype": "uint16", "encoding": "raw"}, \
+            np.ascontiguousarray(arr, dtype="<u2").tobytes()
+    if arr.dtype.kind != "f":
+        raise _bad(f"{where}.depth", "float32 metres or uint16 (with depth_scale)", arr.dtype)
+    return "depth", {"shape": list(arr.shape), "dtype": "float32", "encoding": "raw"}, \
+        np.ascontiguousarray(arr, dtype="<f4").tobytes()
+
+
+def _views_fields(views: Any, workspace: Any, frame: str | None,
+                  include_tsdf: bool | None) -> tuple[list[tuple[str, dict, bytes, DepthView]],
+                                                      dict, dict]:
+    """Checked parts of a depth request: (per view: kind, image header, bytes, view), the
+    workspace pose and the other depth fields."""
+    if isinstance(views, DepthView):
+        views = [views]
+    if not isinstance(views, list | tuple) or not all(isinstance(v, DepthView) for v in views):
+        raise _bad("views", "a list of DepthView", views)
+    parts = [(*_image(v, f"views[{i}]"), v) for i, v in enumerate(views)]
+    extra: dict[str, Any] = {}
+    if frame is not None:
+        extra["frame"] = frame
+    if include_tsdf is not None:
+        if not isinstance(include_tsdf, bool | np.bool_):
+            raise _bad("include_tsdf", "true or false", include_tsdf)
+        extra["include_tsdf"] = bool(include_tsdf)
+    return parts, _pose(workspace, "workspace"), extra
 
 
 def _quote(name: str) -> str:
@@ -247,6 +340,25 @@ class _Rest:
                            headers=headers)
         return self._read(r, _response_from_json)
 
+    def detect_views(self, parts: list, workspace: dict, fields: dict, timeout: float | None,
+                     request_id: str | None) -> DetectResponse:
+        views = []
+        for i, (kind, head, data, v) in enumerate(parts):
+            view = {kind: dict(head, data=base64.b64encode(data).decode()),
+                    "intrinsics": v.intrinsics,
+                    "camera_pose": _pose(v.camera_pose, f"views[{i}].camera_pose")}
+            if v.depth_scale is not None:
+                view["depth_scale"] = v.depth_scale
+            views.append(view)
+        body = dict(fields, views=views, workspace=workspace)
+        headers = {"Content-Type": "application/json",
+                   "X-Timeout-Ms": f"{max((timeout or self.http.timeout) * 1000.0, 0.001):.3f}"}
+        if request_id:
+            headers["X-Request-Id"] = request_id
+        r = self._call("POST", "/detect", timeout, body=json.dumps(body).encode(),
+                       headers=headers)
+        return self._read(r, _response_from_json)
+
     def models(self) -> ModelList:
         return self._read(self._call("GET", "/models"), lambda d: ModelList(
             [_model_from_json(m) for m in d["models"]], d.get("default_model")))
@@ -271,6 +383,11 @@ class _Rest:
             return self.http.request("GET", "/readyz", timeout=2.0).status == 200
         except errors.VgigaError:
             return False
+
+
+def _pose_proto(pose: dict) -> vgiga_pb2.Pose:
+    return vgiga_pb2.Pose(position=vgiga_pb2.Vec3(**pose["position"]),
+                          orientation=vgiga_pb2.Quaternion(**pose["orientation"]))
 
 
 class _Grpc:
@@ -318,6 +435,27 @@ class _Grpc:
                 req.origin.CopyFrom(vgiga_pb2.Vec3(x=x, y=y, z=z))
             else:
                 setattr(req, k, v)
+        md = [("x-request-id", request_id)] if request_id else None
+        return _response_from_proto(self._call(self.stub.Detect, req, timeout, md))
+
+    def detect_views(self, parts: list, workspace: dict, fields: dict, timeout: float | None,
+                     request_id: str | None) -> DetectResponse:
+        req = vgiga_pb2.DetectRequest(workspace=_pose_proto(workspace))
+        for i, (kind, head, data, v) in enumerate(parts):
+            pv = req.views.add()
+            getattr(pv, kind).CopyFrom(vgiga_pb2.Image(shape=head["shape"], dtype=head["dtype"],
+                                                       encoding=head["encoding"], data=data))
+            if v.depth_scale is not None:
+                pv.depth_scale = v.depth_scale
+            try:
+                pv.intrinsics.CopyFrom(vgiga_pb2.Intrinsics(**v.intrinsics))
+            except (TypeError, ValueError, AttributeError) as exc:
+                raise _bad(f"views[{i}].intrinsics", "{fx, fy, cx, cy, width, height} "
+                           f"({exc})", v.intrinsics) from None
+            pv.camera_pose.CopyFrom(_pose_proto(_pose(v.camera_pose,
+                                                      f"views[{i}].camera_pose")))
+        for k, val in fields.items():
+            setattr(req, k, val)
         md = [("x-request-id", request_id)] if request_id else None
         return _response_from_proto(self._call(self.stub.Detect, req, timeout, md))
 
@@ -417,15 +555,30 @@ class Client:
                      num_samples=num_samples, max_grasps=max_grasps, min_quality=min_quality,
                      temperature=temperature, seed=seed, include_mesh=include_mesh)
         fields = {k: _field_value(k, given[k]) for k in _DETECT_FIELDS if given[k] is not None}
-        if timeout is not None:
-            if isinstance(timeout, bool) or not isinstance(timeout, int | float | np.number):
-                raise TypeError(f"timeout must be a number of seconds, got {timeout!r}")
-            if not timeout > 0:  # also NaN: a deadline that has already passed
-                raise errors.DeadlineExceeded(f"timeout={timeout!r} s: the deadline passed "
-                                              "before the request was sent",
-                                              code="deadline_exceeded")
-            timeout = float(timeout)
+        timeout = _check_timeout(timeout)
         return self._retrying(lambda: self._t.detect(grid, fields, timeout, request_id))
+
+    def detect_views(self, views: DepthView | list[DepthView], workspace: Any, *,
+                     frame: str | None = None, include_tsdf: bool | None = None,
+                     model: str | None = None, version: int | None = None,
+                     num_samples: int | None = None, max_grasps: int | None = None,
+                     min_quality: float | None = None, temperature: float | None = None,
+                     seed: int | None = None, include_mesh: bool | None = None,
+                     timeout: float | None = None, request_id: str | None = None
+                     ) -> DetectResponse:
+        """Ranked grasps from depth views, fused by the server (docs/api.md, "Detect from
+        depth"). `workspace`: the pose of the grid's corner (voxel (0, 0, 0)'s outer
+        corner) in your frame, the same frame as every view's camera_pose; the table must
+        lie at z = 0.05 m in the 0.3 m cube. Grasps come back in your frame (`frame` names
+        it, echoed in the response); `include_tsdf` returns the fused grid."""
+        parts, ws, fields = _views_fields(views, workspace, frame, include_tsdf)
+        given = dict(model=model, version=version, num_samples=num_samples,
+                     max_grasps=max_grasps, min_quality=min_quality, temperature=temperature,
+                     seed=seed, include_mesh=include_mesh)
+        fields.update({k: _field_value(k, v) for k, v in given.items() if v is not None})
+        timeout = _check_timeout(timeout)
+        return self._retrying(lambda: self._t.detect_views(parts, ws, fields, timeout,
+                                                           request_id))
 
     def models(self) -> ModelList:
         return self._retrying(self._t.models)

@@ -19,12 +19,30 @@ def _server_args(p: argparse.ArgumentParser) -> None:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = add_command(sub, "detect", handler="vgiga_client.cli:detect", extra=None,
-                    help="ranked grasps for a TSDF file from a running server",
+                    help="ranked grasps for a TSDF file or a depth image from a running "
+                    "server",
                     description="Send TSDF (a .npy of a (40, 40, 40) float grid in the wire "
                     "encoding, or a dataset scene .npz with a 'tsdf' array) to a vgiga "
-                    "server and print the ranked grasps. Unset options take the server's "
+                    "server and print the ranked grasps. Or, instead of TSDF, a depth image "
+                    "(--depth, repeatable for several views, each with its --intrinsics and "
+                    "--camera-pose) and --workspace: the server fuses them and answers in "
+                    "the frame the poses are given in. Unset options take the server's "
                     "defaults.")
-    p.add_argument("tsdf", help="TSDF.npy or scene .npz")
+    p.add_argument("tsdf", nargs="?", default=None, help="TSDF.npy or scene .npz")
+    p.add_argument("--depth", action="append", default=[], metavar="D.png|D.npy",
+                   help="z-depth image: a 16-bit PNG or a uint16 .npy (units of "
+                   "--depth-scale), or a float32 .npy in metres")
+    p.add_argument("--intrinsics", action="append", default=[], metavar="K.json",
+                   help="{fx, fy, cx, cy, width, height} in pixels, one per --depth")
+    p.add_argument("--camera-pose", action="append", default=[], metavar="P.json",
+                   help="the camera in your frame, {position {x, y, z}, orientation "
+                   "{x, y, z, w}}, OpenCV axes (x right, y down, z forward); one per --depth")
+    p.add_argument("--workspace", default=None, metavar="W.json",
+                   help="the grid's corner in your frame, {position, orientation}; the table "
+                   "at z = 0.05 m in the 0.3 m cube")
+    p.add_argument("--depth-scale", type=float, default=None,
+                   help="metres per unit of uint16 depth (default 0.001: millimetres)")
+    p.add_argument("--frame", default=None, help="name of your frame, echoed in the answer")
     _server_args(p)
     p.add_argument("--model", default=None)
     p.add_argument("--version", type=int, default=None)

@@ -9,7 +9,7 @@ direction, fingers closing along y.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -71,6 +71,28 @@ class DetectResponse:
     timing_ms: dict[str, float] = field(default_factory=dict)  # per server stage
     request_id: str = ""
     mesh: Mesh | None = None
+    frame: str | None = None  # depth requests: the caller frame the grasps are in
+    tsdf: np.ndarray | None = None  # depth requests with include_tsdf: the fused grid
+
+
+@dataclass(frozen=True)
+class DepthView:
+    """One camera view for `Client.detect_views`.
+
+    depth: z-depth (H, W), float32 metres or uint16 in units of `depth_scale` (metres per
+    unit, e.g. 0.001 for millimetres), 0 / NaN = no return; or the bytes of a 16-bit
+    greyscale PNG file (uint16 units). points: instead of depth, an organised cloud
+    (H, W, 3) float32 in metres in the camera frame. intrinsics: {fx, fy, cx, cy, width,
+    height} in pixels. camera_pose: the camera in your frame (the one the workspace is
+    given in), {"position": {x, y, z}, "orientation": {x, y, z, w}} or a pair (xyz, xyzw);
+    camera axes as OpenCV's: x right, y down, z forward.
+    """
+
+    intrinsics: dict
+    camera_pose: Any
+    depth: np.ndarray | bytes | None = None
+    depth_scale: float | None = None
+    points: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

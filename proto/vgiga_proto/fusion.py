@@ -66,15 +66,16 @@ class TsdfFusion:
         self._axis = np.arange(self.resolution, dtype=np.float32) * v32 + v32 * np.float32(0.5)
 
     def integrate(self, depth: np.ndarray, intrinsics: Intrinsics, cam_from_grid: np.ndarray,
-                  max_depth: float = math.inf) -> tuple[int, int]:
+                  max_depth: float = math.inf) -> tuple[int, int, int]:
         """Fuse one z-depth image (H, W) in metres seen through `cam_from_grid` (4x4).
-        Returns (voxels the view updated, of those the ones within the truncation band
-        of its surface, |t| < 1)."""
+        Returns (voxel centres inside the camera's image, voxels the view updated, of
+        those the ones within the truncation band of its surface, |t| < 1)."""
         depth = np.asarray(depth, dtype=np.float32)
         if depth.shape != (intrinsics.height, intrinsics.width):
             raise ValueError(f"depth image has shape {depth.shape}, the intrinsics are "
                              f"{intrinsics.height}x{intrinsics.width}")
         idx, z, u, v = self._project(intrinsics, cam_from_grid)
+        visible = int(idx.size)
         d = depth.reshape(-1)[v * intrinsics.width + u]
         with np.errstate(invalid="ignore"):
             seen = (d > 0) & (d <= max_depth)  # False for NaN
@@ -91,11 +92,7 @@ class TsdfFusion:
         w = w_flat[idx]
         t_flat[idx] = (t_flat[idx] * w + t_new) / (w + np.float32(1.0))
         w_flat[idx] = w + np.float32(1.0)
-        return int(idx.size), int(np.count_nonzero(t_new < 1.0))
-
-    def visible(self, intrinsics: Intrinsics, cam_from_grid: np.ndarray) -> int:
-        """How many voxel centres lie in front of the camera and inside its image."""
-        return int(self._project(intrinsics, cam_from_grid)[0].size)
+        return visible, int(idx.size), int(np.count_nonzero(t_new < 1.0))
 
     def _project(self, intrinsics: Intrinsics, cam_from_grid: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -24,7 +24,7 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x17vgiga_proto/vgiga.proto\x12\x08vgiga.v1\"2\n\x04Tsdf\x12\r\n\x05shape\x18\x01 \x03(\r\x12\r\n\x05\x64type\x18\x02 \x01(\t\x12\x0c\n\x04\x64\x61ta\x18\x03 \x01(\x0c\"\'\n\x04Vec3\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\x12\t\n\x01z\x18\x03 \x01(\x01\"8\n\nQuaternion\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\x12\t\n\x01z\x18\x03 \x01(\x01\x12\t\n\x01w\x18\x04 \x01(\x01\"S\n\x04Pose\x12 \n\x08position\x18\x01 \x01(\x0b\x32\x0e.vgiga.v1.Vec3\x12)\n\x0borientation\x18\x02 \x01(\x0b\x32\x14.vgiga.v1.Quaternion\"\xb3\x03\n\rDetectRequest\x12\x1c\n\x04tsdf\x18\x01 \x01(\x0b\x32\x0e.vgiga.v1.Tsdf\x12#\n\x06origin\x18\x02 \x01(\x0b\x32\x0e.vgiga.v1.Vec3H\x00\x88\x01\x01\x12\x17\n\nvoxel_size\x18\x03 \x01(\x01H\x01\x88\x01\x01\x12\x12\n\x05model\x18\x04 \x01(\tH\x02\x88\x01\x01\x12\x14\n\x07version\x18\x05 \x01(\x03H\x03\x88\x01\x01\x12\x18\n\x0bnum_samples\x18\x06 \x01(\x03H\x04\x88\x01\x01\x12\x17\n\nmax_grasps\x18\x07 \x01(\x03H\x05\x88\x01\x01\x12\x18\n\x0bmin_quality\x18\x08 \x01(\x01H\x06\x88\x01\x01\x12\x18\n\x0btemperature\x18\t \x01(\x01H\x07\x88\x01\x01\x12\x11\n\x04seed\x18\n \x01(\x03H\x08\x88\x01\x01\x12\x19\n\x0cinclude_mesh\x18\x0b \x01(\x08H\t\x88\x01\x01\x42\t\n\x07_originB\r\n\x0b_voxel_sizeB\x08\n\x06_modelB\n\n\x08_versionB\x0e\n\x0c_num_samplesB\r\n\x0b_max_graspsB\x0e\n\x0c_min_qualityB\x0e\n\x0c_temperatureB\x07\n\x05_seedB\x0f\n\r_include_mesh\"t\n\x05Grasp\x12\x1c\n\x04pose\x18\x01 \x01(\x0b\x32\x0e.vgiga.v1.Pose\x12\x12\n\x05width\x18\x02 \x01(\x01H\x00\x88\x01\x01\x12\x0f\n\x07quality\x18\x03 \x01(\x01\x12\x0e\n\x06\x63\x65nter\x18\x04 \x03(\x05\x12\x0e\n\x06sample\x18\x05 \x01(\x05\x42\x08\n\x06_width\"9\n\x08ModelRef\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\x03\x12\x0e\n\x06\x64igest\x18\x03 \x01(\t\"P\n\x04Mesh\x12\x10\n\x08vertices\x18\x01 \x01(\x0c\x12\r\n\x05\x66\x61\x63\x65s\x18\x02 \x01(\x0c\x12\x14\n\x0cnum_vertices\x18\x03 \x01(\r\x12\x11\n\tnum_faces\x18\x04 \x01(\r\"\x80\x02\n\x0e\x44\x65tectResponse\x12\x1f\n\x06grasps\x18\x01 \x03(\x0b\x32\x0f.vgiga.v1.Grasp\x12!\n\x05model\x18\x02 \x01(\x0b\x32\x12.vgiga.v1.ModelRef\x12\x39\n\ttiming_ms\x18\x03 \x03(\x0b\x32&.vgiga.v1.DetectResponse.TimingMsEntry\x12\x12\n\nrequest_id\x18\x04 \x01(\t\x12!\n\x04mesh\x18\x05 \x01(\x0b\x32\x0e.vgiga.v1.MeshH\x00\x88\x01\x01\x1a/\n\rTimingMsEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\x42\x07\n\x05_mesh\"\x87\x01\n\x10ModelVersionInfo\x12\x0f\n\x07version\x18\x01 \x01(\x03\x12\x0e\n\x06\x64igest\x18\x02 \x01(\t\x12\x16\n\x0epredicts_width\x18\x03 \x01(\x08\x12\x12\n\nstochastic\x18\x04 \x01(\x08\x12\x11\n\tcard_json\x18\x05 \x01(\t\x12\x13\n\x0b\x63onfig_json\x18\x06 \x01(\t\"s\n\tModelInfo\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x16\n\x0elatest_version\x18\x02 \x01(\x03\x12\x12\n\nis_default\x18\x03 \x01(\x08\x12,\n\x08versions\x18\x04 \x03(\x0b\x32\x1a.vgiga.v1.ModelVersionInfo\"\x13\n\x11ListModelsRequest\"P\n\x12ListModelsResponse\x12#\n\x06models\x18\x01 \x03(\x0b\x32\x13.vgiga.v1.ModelInfo\x12\x15\n\rdefault_model\x18\x02 \x01(\t\"\x1f\n\x0fGetModelRequest\x12\x0c\n\x04name\x18\x01 \x01(\t\"\"\n\x12ReloadModelRequest\x12\x0c\n\x04name\x18\x01 \x01(\t\"@\n\rVersionChange\x12\x0f\n\x07version\x18\x01 \x01(\x03\x12\x0e\n\x06status\x18\x02 \x01(\t\x12\x0e\n\x06reason\x18\x03 \x01(\t\"c\n\x13ReloadModelResponse\x12\"\n\x05model\x18\x01 \x01(\x0b\x32\x13.vgiga.v1.ModelInfo\x12(\n\x07\x63hanges\x18\x02 \x03(\x0b\x32\x17.vgiga.v1.VersionChange2\x9e\x02\n\x0eGraspDetection\x12;\n\x06\x44\x65tect\x12\x17.vgiga.v1.DetectRequest\x1a\x18.vgiga.v1.DetectResponse\x12G\n\nListModels\x12\x1b.vgiga.v1.ListModelsRequest\x1a\x1c.vgiga.v1.ListModelsResponse\x12:\n\x08GetModel\x12\x19.vgiga.v1.GetModelRequest\x1a\x13.vgiga.v1.ModelInfo\x12J\n\x0bReloadModel\x12\x1c.vgiga.v1.ReloadModelRequest\x1a\x1d.vgiga.v1.ReloadModelResponseb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x17vgiga_proto/vgiga.proto\x12\x08vgiga.v1\"2\n\x04Tsdf\x12\r\n\x05shape\x18\x01 \x03(\r\x12\r\n\x05\x64type\x18\x02 \x01(\t\x12\x0c\n\x04\x64\x61ta\x18\x03 \x01(\x0c\"\'\n\x04Vec3\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\x12\t\n\x01z\x18\x03 \x01(\x01\"8\n\nQuaternion\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\x12\t\n\x01z\x18\x03 \x01(\x01\x12\t\n\x01w\x18\x04 \x01(\x01\"S\n\x04Pose\x12 \n\x08position\x18\x01 \x01(\x0b\x32\x0e.vgiga.v1.Vec3\x12)\n\x0borientation\x18\x02 \x01(\x0b\x32\x14.vgiga.v1.Quaternion\"\xd7\x04\n\rDetectRequest\x12\x1c\n\x04tsdf\x18\x01 \x01(\x0b\x32\x0e.vgiga.v1.Tsdf\x12#\n\x06origin\x18\x02 \x01(\x0b\x32\x0e.vgiga.v1.Vec3H\x00\x88\x01\x01\x12\x17\n\nvoxel_size\x18\x03 \x01(\x01H\x01\x88\x01\x01\x12\x12\n\x05model\x18\x04 \x01(\tH\x02\x88\x01\x01\x12\x14\n\x07version\x18\x05 \x01(\x03H\x03\x88\x01\x01\x12\x18\n\x0bnum_samples\x18\x06 \x01(\x03H\x04\x88\x01\x01\x12\x17\n\nmax_grasps\x18\x07 \x01(\x03H\x05\x88\x01\x01\x12\x18\n\x0bmin_quality\x18\x08 \x01(\x01H\x06\x88\x01\x01\x12\x18\n\x0btemperature\x18\t \x01(\x01H\x07\x88\x01\x01\x12\x11\n\x04seed\x18\n \x01(\x03H\x08\x88\x01\x01\x12\x19\n\x0cinclude_mesh\x18\x0b \x01(\x08H\t\x88\x01\x01\x12\"\n\x05views\x18\x0c \x03(\x0b\x32\x13.vgiga.v1.DepthView\x12&\n\tworkspace\x18\r \x01(\x0b\x32\x0e.vgiga.v1.PoseH\n\x88\x01\x01\x12\x12\n\x05\x66rame\x18\x0e \x01(\tH\x0b\x88\x01\x01\x12\x19\n\x0cinclude_tsdf\x18\x0f \x01(\x08H\x0c\x88\x01\x01\x42\t\n\x07_originB\r\n\x0b_voxel_sizeB\x08\n\x06_modelB\n\n\x08_versionB\x0e\n\x0c_num_samplesB\r\n\x0b_max_graspsB\x0e\n\x0c_min_qualityB\x0e\n\x0c_temperatureB\x07\n\x05_seedB\x0f\n\r_include_meshB\x0c\n\n_workspaceB\x08\n\x06_frameB\x0f\n\r_include_tsdf\"E\n\x05Image\x12\r\n\x05shape\x18\x01 \x03(\r\x12\r\n\x05\x64type\x18\x02 \x01(\t\x12\x0c\n\x04\x64\x61ta\x18\x03 \x01(\x0c\x12\x10\n\x08\x65ncoding\x18\x04 \x01(\t\"[\n\nIntrinsics\x12\n\n\x02\x66x\x18\x01 \x01(\x01\x12\n\n\x02\x66y\x18\x02 \x01(\x01\x12\n\n\x02\x63x\x18\x03 \x01(\x01\x12\n\n\x02\x63y\x18\x04 \x01(\x01\x12\r\n\x05width\x18\x05 \x01(\r\x12\x0e\n\x06height\x18\x06 \x01(\r\"\xc5\x01\n\tDepthView\x12\x1e\n\x05\x64\x65pth\x18\x01 \x01(\x0b\x32\x0f.vgiga.v1.Image\x12\x1f\n\x06points\x18\x02 \x01(\x0b\x32\x0f.vgiga.v1.Image\x12\x18\n\x0b\x64\x65pth_scale\x18\x03 \x01(\x01H\x00\x88\x01\x01\x12(\n\nintrinsics\x18\x04 \x01(\x0b\x32\x14.vgiga.v1.Intrinsics\x12#\n\x0b\x63\x61mera_pose\x18\x05 \x01(\x0b\x32\x0e.vgiga.v1.PoseB\x0e\n\x0c_depth_scale\"t\n\x05Grasp\x12\x1c\n\x04pose\x18\x01 \x01(\x0b\x32\x0e.vgiga.v1.Pose\x12\x12\n\x05width\x18\x02 \x01(\x01H\x00\x88\x01\x01\x12\x0f\n\x07quality\x18\x03 \x01(\x01\x12\x0e\n\x06\x63\x65nter\x18\x04 \x03(\x05\x12\x0e\n\x06sample\x18\x05 \x01(\x05\x42\x08\n\x06_width\"9\n\x08ModelRef\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\x03\x12\x0e\n\x06\x64igest\x18\x03 \x01(\t\"P\n\x04Mesh\x12\x10\n\x08vertices\x18\x01 \x01(\x0c\x12\r\n\x05\x66\x61\x63\x65s\x18\x02 \x01(\x0c\x12\x14\n\x0cnum_vertices\x18\x03 \x01(\r\x12\x11\n\tnum_faces\x18\x04 \x01(\r\"\xca\x02\n\x0e\x44\x65tectResponse\x12\x1f\n\x06grasps\x18\x01 \x03(\x0b\x32\x0f.vgiga.v1.Grasp\x12!\n\x05model\x18\x02 \x01(\x0b\x32\x12.vgiga.v1.ModelRef\x12\x39\n\ttiming_ms\x18\x03 \x03(\x0b\x32&.vgiga.v1.DetectResponse.TimingMsEntry\x12\x12\n\nrequest_id\x18\x04 \x01(\t\x12!\n\x04mesh\x18\x05 \x01(\x0b\x32\x0e.vgiga.v1.MeshH\x00\x88\x01\x01\x12\x12\n\x05\x66rame\x18\x06 \x01(\tH\x01\x88\x01\x01\x12!\n\x04tsdf\x18\x07 \x01(\x0b\x32\x0e.vgiga.v1.TsdfH\x02\x88\x01\x01\x1a/\n\rTimingMsEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\x42\x07\n\x05_meshB\x08\n\x06_frameB\x07\n\x05_tsdf\"\x87\x01\n\x10ModelVersionInfo\x12\x0f\n\x07version\x18\x01 \x01(\x03\x12\x0e\n\x06\x64igest\x18\x02 \x01(\t\x12\x16\n\x0epredicts_width\x18\x03 \x01(\x08\x12\x12\n\nstochastic\x18\x04 \x01(\x08\x12\x11\n\tcard_json\x18\x05 \x01(\t\x12\x13\n\x0b\x63onfig_json\x18\x06 \x01(\t\"s\n\tModelInfo\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x16\n\x0elatest_version\x18\x02 \x01(\x03\x12\x12\n\nis_default\x18\x03 \x01(\x08\x12,\n\x08versions\x18\x04 \x03(\x0b\x32\x1a.vgiga.v1.ModelVersionInfo\"\x13\n\x11ListModelsRequest\"P\n\x12ListModelsResponse\x12#\n\x06models\x18\x01 \x03(\x0b\x32\x13.vgiga.v1.ModelInfo\x12\x15\n\rdefault_model\x18\x02 \x01(\t\"\x1f\n\x0fGetModelRequest\x12\x0c\n\x04name\x18\x01 \x01(\t\"\"\n\x12ReloadModelRequest\x12\x0c\n\x04name\x18\x01 \x01(\t\"@\n\rVersionChange\x12\x0f\n\x07version\x18\x01 \x01(\x03\x12\x0e\n\x06status\x18\x02 \x01(\t\x12\x0e\n\x06reason\x18\x03 \x01(\t\"c\n\x13ReloadModelResponse\x12\"\n\x05model\x18\x01 \x01(\x0b\x32\x13.vgiga.v1.ModelInfo\x12(\n\x07\x63hanges\x18\x02 \x03(\x0b\x32\x17.vgiga.v1.VersionChange2\x9e\x02\n\x0eGraspDetection\x12;\n\x06\x44\x65tect\x12\x17.vgiga.v1.DetectRequest\x1a\x18.vgiga.v1.DetectResponse\x12G\n\nListModels\x12\x1b.vgiga.v1.ListModelsRequest\x1a\x1c.vgiga.v1.ListModelsResponse\x12:\n\x08GetModel\x12\x19.vgiga.v1.GetModelRequest\x1a\x13.vgiga.v1.ModelInfo\x12J\n\x0bReloadModel\x12\x1c.vgiga.v1.ReloadModelRequest\x1a\x1d.vgiga.v1.ReloadModelResponseb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -42,33 +42,39 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_POSE']._serialized_start=188
   _globals['_POSE']._serialized_end=271
   _globals['_DETECTREQUEST']._serialized_start=274
-  _globals['_DETECTREQUEST']._serialized_end=709
-  _globals['_GRASP']._serialized_start=711
-  _globals['_GRASP']._serialized_end=827
-  _globals['_MODELREF']._serialized_start=829
-  _globals['_MODELREF']._serialized_end=886
-  _globals['_MESH']._serialized_start=888
-  _globals['_MESH']._serialized_end=968
-  _globals['_DETECTRESPONSE']._serialized_start=971
-  _globals['_DETECTRESPONSE']._serialized_end=1227
-  _globals['_DETECTRESPONSE_TIMINGMSENTRY']._serialized_start=1171
-  _globals['_DETECTRESPONSE_TIMINGMSENTRY']._serialized_end=1218
-  _globals['_MODELVERSIONINFO']._serialized_start=1230
-  _globals['_MODELVERSIONINFO']._serialized_end=1365
-  _globals['_MODELINFO']._serialized_start=1367
-  _globals['_MODELINFO']._serialized_end=1482
-  _globals['_LISTMODELSREQUEST']._serialized_start=1484
-  _globals['_LISTMODELSREQUEST']._serialized_end=1503
-  _globals['_LISTMODELSRESPONSE']._serialized_start=1505
-  _globals['_LISTMODELSRESPONSE']._serialized_end=1585
-  _globals['_GETMODELREQUEST']._serialized_start=1587
-  _globals['_GETMODELREQUEST']._serialized_end=1618
-  _globals['_RELOADMODELREQUEST']._serialized_start=1620
-  _globals['_RELOADMODELREQUEST']._serialized_end=1654
-  _globals['_VERSIONCHANGE']._serialized_start=1656
-  _globals['_VERSIONCHANGE']._serialized_end=1720
-  _globals['_RELOADMODELRESPONSE']._serialized_start=1722
-  _globals['_RELOADMODELRESPONSE']._serialized_end=1821
-  _globals['_GRASPDETECTION']._serialized_start=1824
-  _globals['_GRASPDETECTION']._serialized_end=2110
+  _globals['_DETECTREQUEST']._serialized_end=873
+  _globals['_IMAGE']._serialized_start=875
+  _globals['_IMAGE']._serialized_end=944
+  _globals['_INTRINSICS']._serialized_start=946
+  _globals['_INTRINSICS']._serialized_end=1037
+  _globals['_DEPTHVIEW']._serialized_start=1040
+  _globals['_DEPTHVIEW']._serialized_end=1237
+  _globals['_GRASP']._serialized_start=1239
+  _globals['_GRASP']._serialized_end=1355
+  _globals['_MODELREF']._serialized_start=1357
+  _globals['_MODELREF']._serialized_end=1414
+  _globals['_MESH']._serialized_start=1416
+  _globals['_MESH']._serialized_end=1496
+  _globals['_DETECTRESPONSE']._serialized_start=1499
+  _globals['_DETECTRESPONSE']._serialized_end=1829
+  _globals['_DETECTRESPONSE_TIMINGMSENTRY']._serialized_start=1754
+  _globals['_DETECTRESPONSE_TIMINGMSENTRY']._serialized_end=1801
+  _globals['_MODELVERSIONINFO']._serialized_start=1832
+  _globals['_MODELVERSIONINFO']._serialized_end=1967
+  _globals['_MODELINFO']._serialized_start=1969
+  _globals['_MODELINFO']._serialized_end=2084
+  _globals['_LISTMODELSREQUEST']._serialized_start=2086
+  _globals['_LISTMODELSREQUEST']._serialized_end=2105
+  _globals['_LISTMODELSRESPONSE']._serialized_start=2107
+  _globals['_LISTMODELSRESPONSE']._serialized_end=2187
+  _globals['_GETMODELREQUEST']._serialized_start=2189
+  _globals['_GETMODELREQUEST']._serialized_end=2220
+  _globals['_RELOADMODELREQUEST']._serialized_start=2222
+  _globals['_RELOADMODELREQUEST']._serialized_end=2256
+  _globals['_VERSIONCHANGE']._serialized_start=2258
+  _globals['_VERSIONCHANGE']._serialized_end=2322
+  _globals['_RELOADMODELRESPONSE']._serialized_start=2324
+  _globals['_RELOADMODELRESPONSE']._serialized_end=2423
+  _globals['_GRASPDETECTION']._serialized_start=2426
+  _globals['_GRASPDETECTION']._serialized_end=2712
 # @@protoc_insertion_point(module_scope)

@@ -47,7 +47,7 @@ class Pose(_message.Message):
     def __init__(self, position: _Optional[_Union[Vec3, _Mapping]] = ..., orientation: _Optional[_Union[Quaternion, _Mapping]] = ...) -> None: ...
 
 class DetectRequest(_message.Message):
-    __slots__ = ("tsdf", "origin", "voxel_size", "model", "version", "num_samples", "max_grasps", "min_quality", "temperature", "seed", "include_mesh")
+    __slots__ = ("tsdf", "origin", "voxel_size", "model", "version", "num_samples", "max_grasps", "min_quality", "temperature", "seed", "include_mesh", "views", "workspace", "frame", "include_tsdf")
     TSDF_FIELD_NUMBER: _ClassVar[int]
     ORIGIN_FIELD_NUMBER: _ClassVar[int]
     VOXEL_SIZE_FIELD_NUMBER: _ClassVar[int]
@@ -59,6 +59,10 @@ class DetectRequest(_message.Message):
     TEMPERATURE_FIELD_NUMBER: _ClassVar[int]
     SEED_FIELD_NUMBER: _ClassVar[int]
     INCLUDE_MESH_FIELD_NUMBER: _ClassVar[int]
+    VIEWS_FIELD_NUMBER: _ClassVar[int]
+    WORKSPACE_FIELD_NUMBER: _ClassVar[int]
+    FRAME_FIELD_NUMBER: _ClassVar[int]
+    INCLUDE_TSDF_FIELD_NUMBER: _ClassVar[int]
     tsdf: Tsdf
     origin: Vec3
     voxel_size: float
@@ -70,7 +74,53 @@ class DetectRequest(_message.Message):
     temperature: float
     seed: int
     include_mesh: bool
-    def __init__(self, tsdf: _Optional[_Union[Tsdf, _Mapping]] = ..., origin: _Optional[_Union[Vec3, _Mapping]] = ..., voxel_size: _Optional[float] = ..., model: _Optional[str] = ..., version: _Optional[int] = ..., num_samples: _Optional[int] = ..., max_grasps: _Optional[int] = ..., min_quality: _Optional[float] = ..., temperature: _Optional[float] = ..., seed: _Optional[int] = ..., include_mesh: _Optional[bool] = ...) -> None: ...
+    views: _containers.RepeatedCompositeFieldContainer[DepthView]
+    workspace: Pose
+    frame: str
+    include_tsdf: bool
+    def __init__(self, tsdf: _Optional[_Union[Tsdf, _Mapping]] = ..., origin: _Optional[_Union[Vec3, _Mapping]] = ..., voxel_size: _Optional[float] = ..., model: _Optional[str] = ..., version: _Optional[int] = ..., num_samples: _Optional[int] = ..., max_grasps: _Optional[int] = ..., min_quality: _Optional[float] = ..., temperature: _Optional[float] = ..., seed: _Optional[int] = ..., include_mesh: _Optional[bool] = ..., views: _Optional[_Iterable[_Union[DepthView, _Mapping]]] = ..., workspace: _Optional[_Union[Pose, _Mapping]] = ..., frame: _Optional[str] = ..., include_tsdf: _Optional[bool] = ...) -> None: ...
+
+class Image(_message.Message):
+    __slots__ = ("shape", "dtype", "data", "encoding")
+    SHAPE_FIELD_NUMBER: _ClassVar[int]
+    DTYPE_FIELD_NUMBER: _ClassVar[int]
+    DATA_FIELD_NUMBER: _ClassVar[int]
+    ENCODING_FIELD_NUMBER: _ClassVar[int]
+    shape: _containers.RepeatedScalarFieldContainer[int]
+    dtype: str
+    data: bytes
+    encoding: str
+    def __init__(self, shape: _Optional[_Iterable[int]] = ..., dtype: _Optional[str] = ..., data: _Optional[bytes] = ..., encoding: _Optional[str] = ...) -> None: ...
+
+class Intrinsics(_message.Message):
+    __slots__ = ("fx", "fy", "cx", "cy", "width", "height")
+    FX_FIELD_NUMBER: _ClassVar[int]
+    FY_FIELD_NUMBER: _ClassVar[int]
+    CX_FIELD_NUMBER: _ClassVar[int]
+    CY_FIELD_NUMBER: _ClassVar[int]
+    WIDTH_FIELD_NUMBER: _ClassVar[int]
+    HEIGHT_FIELD_NUMBER: _ClassVar[int]
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+    def __init__(self, fx: _Optional[float] = ..., fy: _Optional[float] = ..., cx: _Optional[float] = ..., cy: _Optional[float] = ..., width: _Optional[int] = ..., height: _Optional[int] = ...) -> None: ...
+
+class DepthView(_message.Message):
+    __slots__ = ("depth", "points", "depth_scale", "intrinsics", "camera_pose")
+    DEPTH_FIELD_NUMBER: _ClassVar[int]
+    POINTS_FIELD_NUMBER: _ClassVar[int]
+    DEPTH_SCALE_FIELD_NUMBER: _ClassVar[int]
+    INTRINSICS_FIELD_NUMBER: _ClassVar[int]
+    CAMERA_POSE_FIELD_NUMBER: _ClassVar[int]
+    depth: Image
+    points: Image
+    depth_scale: float
+    intrinsics: Intrinsics
+    camera_pose: Pose
+    def __init__(self, depth: _Optional[_Union[Image, _Mapping]] = ..., points: _Optional[_Union[Image, _Mapping]] = ..., depth_scale: _Optional[float] = ..., intrinsics: _Optional[_Union[Intrinsics, _Mapping]] = ..., camera_pose: _Optional[_Union[Pose, _Mapping]] = ...) -> None: ...
 
 class Grasp(_message.Message):
     __slots__ = ("pose", "width", "quality", "center", "sample")
@@ -109,7 +159,7 @@ class Mesh(_message.Message):
     def __init__(self, vertices: _Optional[bytes] = ..., faces: _Optional[bytes] = ..., num_vertices: _Optional[int] = ..., num_faces: _Optional[int] = ...) -> None: ...
 
 class DetectResponse(_message.Message):
-    __slots__ = ("grasps", "model", "timing_ms", "request_id", "mesh")
+    __slots__ = ("grasps", "model", "timing_ms", "request_id", "mesh", "frame", "tsdf")
     class TimingMsEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -122,12 +172,16 @@ class DetectResponse(_message.Message):
     TIMING_MS_FIELD_NUMBER: _ClassVar[int]
     REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
     MESH_FIELD_NUMBER: _ClassVar[int]
+    FRAME_FIELD_NUMBER: _ClassVar[int]
+    TSDF_FIELD_NUMBER: _ClassVar[int]
     grasps: _containers.RepeatedCompositeFieldContainer[Grasp]
     model: ModelRef
     timing_ms: _containers.ScalarMap[str, float]
     request_id: str
     mesh: Mesh
-    def __init__(self, grasps: _Optional[_Iterable[_Union[Grasp, _Mapping]]] = ..., model: _Optional[_Union[ModelRef, _Mapping]] = ..., timing_ms: _Optional[_Mapping[str, float]] = ..., request_id: _Optional[str] = ..., mesh: _Optional[_Union[Mesh, _Mapping]] = ...) -> None: ...
+    frame: str
+    tsdf: Tsdf
+    def __init__(self, grasps: _Optional[_Iterable[_Union[Grasp, _Mapping]]] = ..., model: _Optional[_Union[ModelRef, _Mapping]] = ..., timing_ms: _Optional[_Mapping[str, float]] = ..., request_id: _Optional[str] = ..., mesh: _Optional[_Union[Mesh, _Mapping]] = ..., frame: _Optional[str] = ..., tsdf: _Optional[_Union[Tsdf, _Mapping]] = ...) -> None: ...
 
 class ModelVersionInfo(_message.Message):
     __slots__ = ("version", "digest", "predicts_width", "stochastic", "card_json", "config_json")

@@ -60,7 +60,7 @@ class GraspDetectionServicer:
     """Missing associated documentation comment in .proto file."""
 
     def Detect(self, request, context):
-        """Ranked grasps for one TSDF volume. Errors: INVALID_ARGUMENT (bad input, the message
+        """Ranked grasps for one TSDF volume or a set of depth views. Errors: INVALID_ARGUMENT (bad input, the message
         names the field), NOT_FOUND (model or version), RESOURCE_EXHAUSTED (message too
         large), UNAVAILABLE (overloaded or draining; retry), DEADLINE_EXCEEDED.
         """

@@ -16,6 +16,7 @@ import uuid
 from collections.abc import Awaitable, Callable
 from typing import Any
 
+from vgiga_service import views
 from vgiga_service.contract import DetectOutcome, DetectRequest, ModelRef
 from vgiga_service.engine import InferenceEngine
 from vgiga_service.errors import ErrorKind, ServiceError
@@ -99,15 +100,23 @@ class Service:
         entry = self.repository.resolve(req.model, req.version)
         self.metrics.queue_depth.set(self.engine.pending)
         res = await self.engine.run(entry, req.volume, req.params, deadline, request_id)
+        result, frame, tsdf = res.result, None, None
+        if req.views is not None:  # detected in the grid frame: into the caller's
+            result = views.result_to_caller(result, req.views.workspace)
+            frame = req.views.frame
+            tsdf = req.volume.values if req.include_tsdf else None
         timing = {"parse": parse_ms, "queue": res.queue_ms, "inference": res.inference_ms}
+        if req.views is not None:
+            timing["fusion"] = req.fusion_ms
         for stage, ms in res.result.timing_ms.items():
             timing[f"model.{stage.removesuffix('_ms')}"] = ms
         timing["total"] = (time.perf_counter() - t_start) * 1000.0
         self.metrics.observe_stages({k: timing[k] for k in ("parse", "queue", "inference",
                                                             "total")})
-        return DetectOutcome(result=res.result, request_id=request_id, timing_ms=timing,
+        return DetectOutcome(result=result, request_id=request_id, timing_ms=timing,
                              model=ModelRef(entry.name, entry.version, entry.digest),
-                             predicts_width=bool(entry.model.predicts_width))
+                             predicts_width=bool(entry.model.predicts_width),
+                             frame=frame, tsdf=tsdf)
 
     # --- control --------------------------------------------------------------------------
 

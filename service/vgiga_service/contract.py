@@ -16,10 +16,12 @@ from __future__ import annotations
 
 import base64
 import binascii
+import dataclasses
 import io
 import json
 import math
 import re
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -28,6 +30,7 @@ import numpy as np
 
 from vgiga.grasps import MODEL_NAME, DetectParams, DetectResult, TsdfVolume
 from vgiga_proto import grid, vgiga_pb2
+from vgiga_service import views
 from vgiga_service.errors import ErrorKind, ServiceError, invalid
 
 TSDF_DTYPE = "float32"
@@ -84,6 +87,11 @@ class DetectRequest:
     params: DetectParams
     model: str | None = None
     version: int | None = None
+    # Depth requests: the views the volume was fused from (their workspace places the
+    # grid in the caller's frame), and whether to return the fused grid.
+    views: views.ViewRequest | None = None
+    include_tsdf: bool = False
+    fusion_ms: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -102,6 +110,8 @@ class DetectOutcome:
     request_id: str
     timing_ms: dict[str, float] = field(default_factory=dict)
     predicts_width: bool = True
+    frame: str | None = None  # depth requests: the caller frame the grasps are in
+    tsdf: np.ndarray | None = None  # depth requests with include_tsdf: the fused grid
 
 
 # --- scalar fields --------------------------------------------------------------------
@@ -341,6 +351,14 @@ def request_from_json(body: Any) -> DetectRequest:
     """A parsed JSON body: {"tsdf": {"shape", "dtype", "data" (base64)}, ...fields}."""
     if not isinstance(body, dict):
         raise invalid("body", f"must be a JSON object, got {type(body).__name__}")
+    if "views" in body or "workspace" in body:
+        fields = parse_fields({k: v for k, v in body.items() if k not in VIEW_FIELDS},
+                              from_text=False)
+        include = body.get("include_tsdf", False)
+        if not isinstance(include, bool):
+            raise invalid("include_tsdf", f"must be true or false, got {include!r}")
+        return request_from_views(views.views_from_json(body), fields, include,
+                                  has_tsdf="tsdf" in body)
     fields = parse_fields({k: v for k, v in body.items() if k != "tsdf"}, from_text=False)
     if "tsdf" not in body:
         raise invalid("tsdf", "is required: {\"shape\": [40, 40, 40], \"dtype\": \"float32\", "
@@ -359,6 +377,26 @@ def request_from_json(body: Any) -> DetectRequest:
     except (binascii.Error, ValueError):
         raise invalid("tsdf.data", "is not valid base64") from None
     return build_request(grid_from_bytes(data), fields)
+
+
+VIEW_FIELDS = frozenset({"views", "workspace", "frame", "include_tsdf", "tsdf"})
+
+
+def request_from_views(vreq: views.ViewRequest, fields: Mapping[str, Any], include_tsdf: bool,
+                       has_tsdf: bool = False) -> DetectRequest:
+    """Fuse checked views into the grid (in the workspace's frame, origin 0) and combine
+    it with the validated fields; grasps go back to the caller's frame in the service."""
+    if has_tsdf:
+        raise invalid("tsdf", "give either tsdf or views, not both")
+    for name in ("origin", "voxel_size"):
+        if name in fields:
+            raise invalid(name, "goes with a tsdf request; with views the workspace pose "
+                          "places the grid, and the voxel size is the models' 7.5 mm")
+    t0 = time.perf_counter()
+    values = views.fuse(vreq)
+    fusion_ms = (time.perf_counter() - t0) * 1000.0
+    return dataclasses.replace(build_request(values, fields), views=vreq,
+                               include_tsdf=include_tsdf, fusion_ms=fusion_ms)
 
 
 def request_from_raw(body: bytes, content_type: str, query: Mapping[str, str]) -> DetectRequest:
@@ -391,6 +429,10 @@ def outcome_to_json(out: DetectOutcome) -> dict:
         "timing_ms": {k: round(float(v), 3) for k, v in out.timing_ms.items()},
         "request_id": out.request_id,
     }
+    if out.frame is not None:
+        body["frame"] = out.frame
+    if out.tsdf is not None:
+        body["tsdf"] = views.tsdf_json(out.tsdf)
     mesh = out.result.mesh
     if mesh is not None:
         v = np.ascontiguousarray(mesh.vertices, dtype="<f4")
@@ -412,6 +454,9 @@ def request_from_proto(msg: vgiga_pb2.DetectRequest) -> DetectRequest:
             value = getattr(msg, name)
             raw[name] = (value.x, value.y, value.z) if name == "origin" else value
     fields = parse_fields(raw, from_text=False)
+    if len(msg.views) or msg.HasField("workspace"):
+        return request_from_views(views.views_from_proto(msg), fields, msg.include_tsdf,
+                                  has_tsdf=msg.HasField("tsdf"))
     if not msg.HasField("tsdf"):
         raise invalid("tsdf", "is required (shape [40, 40, 40], dtype float32, 256000 bytes)")
     _check_shape_dtype(list(msg.tsdf.shape), msg.tsdf.dtype)
@@ -436,6 +481,12 @@ def outcome_to_proto(out: DetectOutcome) -> vgiga_pb2.DetectResponse:
         pg.sample = int(g.sample)
     for k, v in out.timing_ms.items():
         resp.timing_ms[k] = round(float(v), 3)
+    if out.frame is not None:
+        resp.frame = out.frame
+    if out.tsdf is not None:
+        resp.tsdf.shape.extend(grid.SHAPE)
+        resp.tsdf.dtype = TSDF_DTYPE
+        resp.tsdf.data = np.ascontiguousarray(out.tsdf, dtype="<f4").tobytes()
     mesh = out.result.mesh
     if mesh is not None:
         v = np.ascontiguousarray(mesh.vertices, dtype="<f4")
