@@ -14,6 +14,7 @@ import numpy as np
 from vgiga_client.client import Client
 from vgiga_client.errors import VgigaError
 from vgiga_client.types import DepthView, DetectResponse, ModelList
+from vgiga_proto.request import FIELDS
 
 
 def load_tsdf(path: Path) -> np.ndarray:
@@ -115,9 +116,8 @@ def detect(args: argparse.Namespace) -> int:
     if args.depth and (args.origin or args.voxel_size is not None):
         return _fail(ValueError("--origin and --voxel-size go with a TSDF file; with --depth "
                                 "the --workspace pose places the grid"))
-    options = dict(model=args.model, version=args.version, num_samples=args.num_samples,
-                   max_grasps=args.max_grasps, min_quality=args.min_quality,
-                   temperature=args.temperature, seed=args.seed, timeout=args.timeout)
+    options = {name: getattr(args, name) for name in FIELDS if FIELDS[name].target != "volume"}
+    options["timeout"] = args.timeout
     try:
         if args.depth:
             views, workspace = load_views(args)
@@ -130,8 +130,8 @@ def detect(args: argparse.Namespace) -> int:
             if args.depth:
                 resp = c.detect_views(views, workspace, frame=args.frame, **options)
             else:
-                resp = c.detect(grid, voxel_size=args.voxel_size,
-                                origin=tuple(args.origin) if args.origin else None, **options)
+                resp = c.detect(grid, timeout=args.timeout,
+                                **{name: getattr(args, name) for name in FIELDS})
     except (VgigaError, ValueError) as exc:
         return _fail(exc)
     if args.json:

@@ -364,30 +364,27 @@ def result_to_caller(result: Any, workspace: Pose) -> Any:
     """A `DetectResult` detected in the grid frame (origin 0) with its grasps and mesh
     turned into the caller's frame: p -> R p + t, q -> q_workspace * q."""
     m = workspace.matrix()
-    qw = np.array(workspace.orientation)
-    grasps = []
-    for g in result.grasps:
-        p = m[:3, :3] @ np.asarray(g.position, dtype=np.float64) + m[:3, 3]
-        q = _quat_mul(qw, np.asarray(g.orientation, dtype=np.float64))
-        q /= np.linalg.norm(q)
-        grasps.append(replace(g, position=(float(p[0]), float(p[1]), float(p[2])),
-                              orientation=(float(q[0]), float(q[1]), float(q[2]),
-                                           float(q[3]))))
+    positions = np.asarray(result.positions, dtype=np.float64) @ m[:3, :3].T + m[:3, 3]
+    q = _quat_mul(np.array(workspace.orientation), np.asarray(result.orientations,
+                                                              dtype=np.float64))
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
     mesh = result.mesh
     if mesh is not None:
         vertices = np.asarray(mesh.vertices, dtype=np.float64) @ m[:3, :3].T + m[:3, 3]
         mesh = replace(mesh, vertices=vertices.astype(np.float32))
-    return replace(result, grasps=grasps, mesh=mesh)
+    return replace(result, positions=positions.reshape(-1, 3), orientations=q.reshape(-1, 4),
+                   mesh=mesh)
 
 
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product a * b of (x, y, z, w) quaternions: rotation b, then a."""
+    """Hamilton product a * b of (x, y, z, w) quaternions (b may be (N, 4)): rotation b,
+    then a."""
     ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return np.array([aw * bx + ax * bw + ay * bz - az * by,
+    bx, by, bz, bw = np.moveaxis(np.asarray(b), -1, 0)
+    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
                      aw * by - ax * bz + ay * bw + az * bx,
                      aw * bz + ax * by - ay * bx + az * bw,
-                     aw * bw - ax * bx - ay * by - az * bz])
+                     aw * bw - ax * bx - ay * by - az * bz], axis=-1)
 
 
 def _pose_proto(msg: Any) -> dict:

@@ -1,4 +1,4 @@
-"""Occupancy labels from object meshes (facts §3.8), without compiled extensions.
+"""Occupancy labels from object meshes (docs/simulation.md), without compiled extensions.
 
 Inside test: a point is occupied when it lies inside the **convex hull of any part of any
 object mesh**. That is exactly the collision geometry PyBullet simulates for a mesh
@@ -117,6 +117,14 @@ def mesh_hulls(mesh_path: str) -> tuple[np.ndarray, ...]:
                 f"{str(exc).splitlines()[0]}"
             ) from exc
     return tuple(hulls)
+
+
+def part_volumes(mesh_path: str | Path) -> list[float]:
+    """Volume (file units cubed) of the convex hull of each part of a mesh: the solid
+    PyBullet simulates for it. Raises MeshError as `mesh_hulls`."""
+    path = str(Path(mesh_path).resolve())
+    mesh_hulls(path)  # the clear error for a flat or broken part
+    return [float(ConvexHull(verts).volume) for verts in _mesh_parts(path)]
 
 
 def check_mesh(mesh_path: str | Path) -> None:

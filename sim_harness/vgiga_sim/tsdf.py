@@ -1,5 +1,5 @@
-"""TSDF volumes of the simulator: the 40^3 network input in the wire encoding, and the
-zero-crossing point cloud (with normals) of a 120^3 volume.
+"""TSDF volumes of the simulator (docs/simulation.md): the 40^3 network input in the
+wire encoding, and the zero-crossing point cloud (with normals) of a 120^3 volume.
 
 Fusion is `vgiga_proto.fusion`, the implementation the service fuses depth requests
 with, so a depth image sent to the server and the same image fused here give the same
