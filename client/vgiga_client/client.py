@@ -52,6 +52,11 @@ T = TypeVar("T")
 INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1  # the wire type of the integer fields (gRPC)
 
 
+def _bad(name: str, what: str, value: Any) -> errors.InvalidRequest:
+    return errors.InvalidRequest(f"{name}: must be {what}, got {value!r}",
+                                 code="invalid_argument", field=name)
+
+
 def _field_value(name: str, value: Any) -> Any:
     """One detect field as the plain Python value of its wire type (the server's words
     for a wrong type)."""
