@@ -108,7 +108,7 @@ def bench_detect(models: str, model: str | None, requests: int) -> None:
         depth, _ = render(world.client, CameraIntrinsic(), eval_side_view())
     grid = fuse([depth], [eval_side_view()]).get_grid()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "vgiga.cli", "serve", "--models", models, "--host", "127.0.0.1",
+        [sys.executable, "-m", "vgiga_cli", "serve", "--models", models, "--host", "127.0.0.1",
          "--http-port", "0", "--grpc-port", "0", "--log-level", "warning"],
         stdout=subprocess.PIPE, text=True)
     try:

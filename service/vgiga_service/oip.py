@@ -31,6 +31,7 @@ import numpy as np
 import vgiga
 from vgiga_proto import grid, oip_pb2
 from vgiga_proto.request import FIELDS, check_grid, grid_from_bytes
+from vgiga_service import views
 from vgiga_service.contract import (
     DetectOutcome,
     DetectRequest,
@@ -38,12 +39,13 @@ from vgiga_service.contract import (
     parse_fields,
     parse_json,
     parse_version,
+    request_from_views,
     wire_mesh,
 )
 from vgiga_service.errors import invalid
 
 DTYPES = {"FP32": "<f4", "FP64": "<f8", "INT32": "<i4", "INT64": "<i8", "UINT8": "u1",
-          "BOOL": "?"}
+          "UINT16": "<u2", "BOOL": "?"}
 PLATFORM = "vgiga_pytorch"
 SERVER_NAME = "vgiga"
 EXTENSIONS = ["binary_tensor_data", "parameters"]
@@ -53,6 +55,9 @@ PROTOCOL_PARAMETERS = {"binary_data_output", "binary_data", "binary_data_size"}
 # model_name and model_version; every other field is a request parameter.
 TENSOR_FIELDS = tuple(n for n, s in FIELDS.items() if s.kind == "vec3")
 ROUTE_FIELDS = tuple(n for n, s in FIELDS.items() if s.target == "route")
+# Detect from depth (docs/api.md): the images and poses are inputs, these parameters.
+DEPTH_INPUTS = ("depth", "intrinsics", "camera_pose", "workspace")
+DEPTH_PARAMETERS = ("depth_scale", "frame", "include_tsdf")
 PARAMETER_FIELDS = tuple(n for n in FIELDS if n not in TENSOR_FIELDS + ROUTE_FIELDS)
 
 
@@ -103,8 +108,12 @@ def request_from_tensors(tensors: list[OipTensor], parameters: Mapping[str, Any]
     """Map OIP inputs and parameters onto the detect contract."""
     typed: dict[str, Any] = {}
     text: dict[str, Any] = {}
+    depth_params: dict[str, Any] = {}
     for key, value in parameters.items():
         if key in PROTOCOL_PARAMETERS:
+            continue
+        if key in DEPTH_PARAMETERS:
+            depth_params[key] = value
             continue
         if key in ROUTE_FIELDS:
             raise invalid(f"parameters.{key}", "the model and version go in the URL / "
@@ -125,10 +134,21 @@ def request_from_tensors(tensors: list[OipTensor], parameters: Mapping[str, Any]
     if twice:
         raise invalid(f"inputs[{twice[0]}]", "given twice; give each input once")
     by_name = {t.name: t for t in tensors}
-    unknown = set(by_name) - {"tsdf", *TENSOR_FIELDS}
+    unknown = set(by_name) - {"tsdf", *TENSOR_FIELDS, *DEPTH_INPUTS}
     if unknown:
         raise invalid(f"inputs[{sorted(unknown)[0]}]", "unknown input; inputs are "
-                      f"{' and '.join(['tsdf', *TENSOR_FIELDS])}")
+                      f"{', '.join(['tsdf', *TENSOR_FIELDS, *DEPTH_INPUTS])}")
+    if set(DEPTH_INPUTS) & set(by_name):
+        if "tsdf" in by_name:
+            raise invalid("tsdf", "give either the tsdf input or depth views, not both")
+        include = depth_params.get("include_tsdf", False)
+        if isinstance(include, str):
+            include = {"true": True, "false": False}.get(include.strip().lower(), include)
+        if not isinstance(include, bool):
+            raise invalid("parameters.include_tsdf", f"must be true or false, got {include!r}")
+        return request_from_views(_views_from_tensors(by_name, depth_params), fields, include)
+    if depth_params:
+        raise invalid(f"parameters.{sorted(depth_params)[0]}", "goes with depth inputs")
     if "tsdf" not in by_name:
         raise invalid("tsdf", "input 'tsdf' (FP32 [40, 40, 40]) is required")
     t = by_name["tsdf"]
@@ -145,6 +165,60 @@ def request_from_tensors(tensors: list[OipTensor], parameters: Mapping[str, Any]
                 raise invalid(name, f"must be FP32 or FP64 [3], got {o.datatype} {o.shape}")
             fields.update(parse_fields({name: [float(v) for v in o.array]}, from_text=False))
     return build_request(values, fields)
+
+
+def _rows(t: OipTensor | None, width: int, n: int, name: str, what: str) -> list[np.ndarray]:
+    """`n` rows of `width` numbers from an FP32/FP64 input of shape [width] or [n, width]."""
+    if t is None:
+        raise invalid(name, f"input {name!r} (FP64 [{width}] or [N, {width}]: {what}) is "
+                      "required with depth")
+    if t.datatype not in ("FP32", "FP64") or list(t.shape) not in ([width], [n, width]) or (
+            list(t.shape) == [width] and n != 1):
+        raise invalid(name, f"must be FP32 or FP64 [{width}] (one view) or [N, {width}] "
+                      f"({what}), got {t.datatype} {t.shape}")
+    return list(t.array.astype(np.float64).reshape(n, width))
+
+
+def _pose(row: np.ndarray) -> dict:
+    return {"position": dict(zip("xyz", map(float, row[:3]), strict=True)),
+            "orientation": dict(zip("xyzw", map(float, row[3:]), strict=True))}
+
+
+def _views_from_tensors(by_name: dict[str, OipTensor], params: Mapping[str, Any]
+                        ) -> views.ViewRequest:
+    """Depth inputs: `depth` FP32 (m) or UINT16 [H, W] or [N, H, W], `intrinsics`
+    [fx, fy, cx, cy] per view, `camera_pose` [x, y, z, qx, qy, qz, qw] per view (the
+    camera in the caller's frame, OpenCV axes) and `workspace` [x, y, z, qx, qy, qz, qw]."""
+    d = by_name.get("depth")
+    if d is None:
+        raise invalid("depth", "input 'depth' (FP32 metres or UINT16, [H, W] or [N, H, W]) "
+                      "is required with intrinsics, camera_pose and workspace")
+    if d.datatype not in ("FP32", "UINT16") or len(d.shape) not in (2, 3):
+        raise invalid("depth", f"must be FP32 (metres) or UINT16 [H, W] or [N, H, W], got "
+                      f"{d.datatype} {d.shape}")
+    shape = [1, *d.shape] if len(d.shape) == 2 else list(d.shape)
+    n, h, w = shape
+    if n > views.MAX_VIEWS:
+        raise invalid("depth", f"{n} views, the limit is {views.MAX_VIEWS}")
+    intr = _rows(by_name.get("intrinsics"), 4, n, "intrinsics", "fx, fy, cx, cy in pixels")
+    cams = _rows(by_name.get("camera_pose"), 7, n, "camera_pose", "x, y, z, qx, qy, qz, qw")
+    (ws,) = _rows(by_name.get("workspace"), 7, 1, "workspace", "x, y, z, qx, qy, qz, qw")
+    dtype = "float32" if d.datatype == "FP32" else "uint16"
+    images = d.array.astype("<f4" if dtype == "float32" else "<u2").reshape(n, h, w)
+    scale = params.get("depth_scale")
+    if isinstance(scale, str):
+        try:
+            scale = float(scale)
+        except ValueError:
+            raise invalid("parameters.depth_scale", f"must be a number, got {scale!r}") from None
+    out = []
+    for i in range(n):
+        k = {"fx": float(intr[i][0]), "fy": float(intr[i][1]), "cx": float(intr[i][2]),
+             "cy": float(intr[i][3]), "width": w, "height": h}
+        out.append(views.build_view(images[i].tobytes(), [h, w], dtype, "raw", "depth", scale,
+                                    k, _pose(cams[i]), f"views[{i}]"))
+    return views.ViewRequest(out, views.parse_pose(_pose(ws), "workspace"),
+                             views.parse_frame(params.get("frame")))
 
 
 def params_from_json(params: Any) -> dict[str, Any]:
@@ -199,6 +273,9 @@ def output_tensors(out: DetectOutcome) -> list[OipTensor]:
         v, f = mesh
         tensors += [OipTensor("mesh_vertices", "FP32", [v.shape[0], 3], v.reshape(-1)),
                     OipTensor("mesh_faces", "INT32", [f.shape[0], 3], f.reshape(-1))]
+    if out.tsdf is not None:
+        tensors.append(OipTensor("tsdf", "FP32", list(grid.SHAPE),
+                                 np.ascontiguousarray(out.tsdf, dtype="<f4").reshape(-1)))
     return tensors
 
 
@@ -222,8 +299,11 @@ def select_outputs(tensors: list[OipTensor], requested: list[str]) -> list[OipTe
 
 
 def response_parameters(out: DetectOutcome) -> dict[str, Any]:
-    return {"model_digest": out.model.digest,
-            "timing_ms": json.dumps({k: round(float(v), 3) for k, v in out.timing_ms.items()})}
+    params = {"model_digest": out.model.digest,
+              "timing_ms": json.dumps({k: round(float(v), 3) for k, v in out.timing_ms.items()})}
+    if out.frame is not None:
+        params["frame"] = out.frame
+    return params
 
 
 def parse_rest_body(body: bytes, header_length: str | None) -> tuple[dict, list[OipTensor]]:
@@ -328,7 +408,8 @@ INPUTS = [("tsdf", "FP32", list(grid.SHAPE)), *((n, "FP64", [3]) for n in TENSOR
 OUTPUTS = [("grasp_position", "FP64", [-1, 3]), ("grasp_orientation", "FP64", [-1, 4]),
            ("grasp_width", "FP64", [-1]), ("grasp_quality", "FP64", [-1]),
            ("grasp_center", "INT32", [-1, 3]), ("grasp_sample", "INT32", [-1]),
-           ("mesh_vertices", "FP32", [-1, 3]), ("mesh_faces", "INT32", [-1, 3])]
+           ("mesh_vertices", "FP32", [-1, 3]), ("mesh_faces", "INT32", [-1, 3]),
+           ("tsdf", "FP32", list(grid.SHAPE))]
 
 
 def model_metadata(name: str, versions: list[int], predicts_width: bool) -> dict:

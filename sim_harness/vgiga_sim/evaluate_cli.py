@@ -68,6 +68,13 @@ def add_evaluate_arguments(p: argparse.ArgumentParser) -> None:
                         "executed, so 0.5 is GIGA's --force --best protocol (the best grasp "
                         ">= 0.9, else the best >= 0.5); a round ends when none is left")
     p.add_argument("--rounds", type=int, default=100, help="rounds per seed")
+    p.add_argument("--view", default="side", choices=["side", "random", "multi"],
+                   help="observation cameras: side (the training side view, default), random "
+                        "(one camera on the cap above the workspace, a new one per "
+                        "observation) or multi (three cap cameras fused); docs/simulation.md")
+    p.add_argument("--input", default="tsdf", choices=["tsdf", "depth"],
+                   help="send the harness's fused TSDF (default) or the depth images, so "
+                        "that the server's fusion is what is measured")
     p.add_argument("--split", default=None, choices=sorted(SPLIT_SEEDS),
                    help="validation: the household validation objects on the validation "
                         f"seeds {list(VALIDATION_SEEDS)} (make every choice here); test: the "
@@ -169,7 +176,7 @@ def evaluate_command(args: argparse.Namespace) -> int:
         lambda: evaluate.EvalConfig.from_dict({
             **_common(args), "object_set": objects, "rounds": args.rounds, "seeds": seeds,
             "workers": args.workers, "figure_steps": args.figure_steps,
-            "ray_address": args.ray}),
+            "ray_address": args.ray, "view": args.view, "input": args.input}),
         lambda cfg: (evaluate.rebuild_report(cfg, merge) if args.report_only
                      else evaluate.run_evaluation(cfg, merge)),
         evaluate.format_summary, "summary.json, table.md, report.md")

@@ -105,3 +105,19 @@ def start_server(repo: Path, log: Path, *args: str, env: dict | None = None,
             raise RuntimeError(f"server did not start: {log.read_text()[-3000:]}")
         time.sleep(0.05)
     return Server(proc, found["http_port"], found["grpc_port"], log, lines)
+
+
+OIP_DTYPES = {"FP64": "<f8", "FP32": "<f4", "INT32": "<i4"}
+
+
+def oip_binary_outputs(content: bytes, header_length: int) -> tuple[dict, dict[str, np.ndarray]]:
+    """An OIP REST answer with binary outputs: (its JSON header, {name: array}); checks
+    that the tensors fill the body exactly."""
+    meta, offset, outputs = json.loads(content[:header_length]), header_length, {}
+    for o in meta["outputs"]:
+        size = o["parameters"]["binary_data_size"]
+        outputs[o["name"]] = np.frombuffer(content[offset:offset + size],
+                                           dtype=OIP_DTYPES[o["datatype"]]).reshape(o["shape"])
+        offset += size
+    assert offset == len(content)
+    return meta, outputs

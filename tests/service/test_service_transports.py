@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
-from serverproc import FAST, Server, start_server
+from serverproc import FAST, Server, oip_binary_outputs, start_server
 
 from vgiga_client import Client
 from vgiga_proto import oip_pb2, oip_pb2_grpc, vgiga_pb2, vgiga_pb2_grpc
@@ -165,14 +165,7 @@ def test_oip_rest_json_and_binary_match(server: Server, tsdf: np.ndarray,
                    timeout=60, headers={"Inference-Header-Content-Length": str(len(head)),
                                         "Content-Type": "application/octet-stream"})
     assert r.status_code == 200, r.text
-    n = int(r.headers["inference-header-content-length"])
-    meta, offset, outputs = json.loads(r.content[:n]), n, {}
-    for o in meta["outputs"]:
-        size = o["parameters"]["binary_data_size"]
-        outputs[o["name"]] = np.frombuffer(r.content[offset:offset + size],
-                                           dtype=_NP[o["datatype"]]).reshape(o["shape"])
-        offset += size
-    assert offset == len(r.content)
+    _, outputs = oip_binary_outputs(r.content, int(r.headers["inference-header-content-length"]))
     assert canon_oip(outputs) == reference
 
 

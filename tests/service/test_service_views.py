@@ -28,7 +28,7 @@ import httpx
 import numpy as np
 import pytest
 from PIL import Image
-from serverproc import Server, start_server
+from serverproc import OIP_DTYPES, Server, oip_binary_outputs, start_server
 
 from vgiga_client import Client, DepthView, InvalidRequest, RequestTooLarge
 from vgiga_sim.camera import CameraIntrinsic, eval_side_view, render
@@ -273,3 +273,74 @@ def test_grpc_status_codes_of_depth_errors(server: Server, scene_depth: dict) ->
     assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT
     assert dict(info.value.trailing_metadata())["vgiga-error-field"] == "views[0].depth"
     assert "depth_scale" in info.value.details()  # says what to do
+
+
+# --- Open Inference Protocol ----------------------------------------------------------
+
+def _oip_inputs(depth: np.ndarray, intr: CameraIntrinsic, camera: Transform,
+                workspace: Transform) -> list[tuple[str, str, list[int], bytes]]:
+    def pose(t: Transform) -> np.ndarray:
+        return np.concatenate([t.translation, t.quat]).astype("<f8")
+    k = np.array([intr.fx, intr.fy, intr.cx, intr.cy], dtype="<f8")
+    return [("depth", "FP32", list(depth.shape), depth.astype("<f4").tobytes()),
+            ("intrinsics", "FP64", [4], k.tobytes()),
+            ("camera_pose", "FP64", [7], pose(camera).tobytes()),
+            ("workspace", "FP64", [7], pose(workspace).tobytes())]
+
+
+def test_oip_depth_inputs_answer_as_detect_views_does(server: Server, scene_depth: dict
+                                                       ) -> None:
+    """Named inputs depth / intrinsics / camera_pose / workspace on OIP REST (binary
+    tensors) and gRPC give the grasps of the SDK's depth request, in the caller's frame."""
+    from vgiga_proto import oip_pb2, oip_pb2_grpc
+
+    frame = FRAMES["yaw-shift"]
+    depth = scene_depth["full"]
+    inputs = _oip_inputs(depth, CameraIntrinsic(), _camera_in(frame), frame)
+    params = {"max_grasps": 4, "min_quality": 0.0, "seed": 0, "frame": "base",
+              "include_tsdf": True}
+    with Client(server.url, timeout=120) as c:
+        ref = c.detect_views(DepthView(_intrinsics(CameraIntrinsic()), _pose(_camera_in(frame)),
+                                       depth), _pose(frame), model="giga", frame="base",
+                             max_grasps=4, min_quality=0.0, seed=0)
+    expected = np.array([list(g.position) for g in ref.grasps])
+    blob = b"".join(data for *_, data in inputs)
+    head = json.dumps({"parameters": dict(params, binary_data_output=True),
+                       "inputs": [{"name": n, "datatype": d, "shape": s,
+                                   "parameters": {"binary_data_size": len(data)}}
+                                  for n, d, s, data in inputs]}).encode()
+    r = httpx.post(f"{server.url}/v2/models/giga/infer", content=head + blob, timeout=120,
+                   headers={"Inference-Header-Content-Length": str(len(head)),
+                            "Content-Type": "application/octet-stream"})
+    assert r.status_code == 200, r.text
+    meta, outputs = oip_binary_outputs(r.content,
+                                       int(r.headers["inference-header-content-length"]))
+    assert meta["parameters"]["frame"] == "base"
+    np.testing.assert_allclose(outputs["grasp_position"], expected, atol=1e-9)
+    assert outputs["tsdf"].shape == (40, 40, 40)
+
+    with grpc.insecure_channel(server.grpc.removeprefix("grpc://")) as ch:
+        req = oip_pb2.ModelInferRequest(model_name="giga")
+        req.parameters["max_grasps"].int64_param = 4
+        req.parameters["min_quality"].double_param = 0.0
+        req.parameters["seed"].int64_param = 0
+        for name, dtype, shape, data in inputs:
+            req.inputs.add(name=name, datatype=dtype, shape=shape)
+            req.raw_input_contents.append(data)
+        resp = oip_pb2_grpc.GRPCInferenceServiceStub(ch).ModelInfer(req, timeout=120)
+    got = {o.name: np.frombuffer(raw, dtype=OIP_DTYPES[o.datatype]).reshape(o.shape)
+           for o, raw in zip(resp.outputs, resp.raw_output_contents, strict=True)}
+    np.testing.assert_allclose(got["grasp_position"], expected, atol=1e-9)
+    assert "tsdf" not in got  # only with include_tsdf
+
+    # A mistake is named as on the other transports.
+    bad = [(n, d, s, (data if n != "depth" else (depth * 1000).astype("<f4").tobytes()))
+           for n, d, s, data in inputs]
+    head = json.dumps({"inputs": [{"name": n, "datatype": d, "shape": s,
+                                   "parameters": {"binary_data_size": len(data)}}
+                                  for n, d, s, data in bad]}).encode()
+    r = httpx.post(f"{server.url}/v2/models/giga/infer",
+                   content=head + b"".join(x[3] for x in bad), timeout=60,
+                   headers={"Inference-Header-Content-Length": str(len(head)),
+                            "Content-Type": "application/octet-stream"})
+    assert r.status_code == 422 and r.json()["error"].startswith("views[0].depth:"), r.text

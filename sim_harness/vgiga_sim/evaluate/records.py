@@ -8,7 +8,13 @@ import json
 from pathlib import Path
 from typing import Any
 
-from vgiga_sim.evaluate.settings import PROTOCOL_KEYS, EvalConfig, EvaluationError, ModelRef
+from vgiga_sim.evaluate.settings import (
+    PROTOCOL_BEFORE,
+    PROTOCOL_KEYS,
+    EvalConfig,
+    EvaluationError,
+    ModelRef,
+)
 from vgiga_sim.files import atomic_write
 
 
@@ -64,8 +70,8 @@ def check_resume(cfg: EvalConfig, out: Path) -> None:
     if not path.exists():
         return
     old = json.loads(path.read_text())
-    changed = [f"{k}: was {old.get(k)!r}, now {getattr(cfg, k)!r}" for k in PROTOCOL_KEYS
-               if old.get(k) != getattr(cfg, k)]
+    changed = [f"{k}: was {old.get(k, PROTOCOL_BEFORE.get(k))!r}, now {getattr(cfg, k)!r}"
+               for k in PROTOCOL_KEYS if old.get(k, PROTOCOL_BEFORE.get(k)) != getattr(cfg, k)]
     if changed:
         raise EvaluationError(f"{out} holds rounds of a different protocol ({'; '.join(changed)})"
                               "; use another --out or the same settings")

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from vgiga_client import Client
+from vgiga_client import Client, DepthView
 from vgiga_proto.grid import MAX_OPENING
 from vgiga_sim import camera, metrics, noise, tsdf
 from vgiga_sim.evaluate.server import RETRYABLE, retry_call
@@ -23,11 +23,17 @@ from vgiga_sim.evaluate.settings import (
     detect_seed,
     noise_seed,
     scene_seed,
+    view_seed,
 )
 from vgiga_sim.gripper import Gripper
 from vgiga_sim.scenes import generate_scene
 from vgiga_sim.transform import Transform
 from vgiga_sim.world import World
+
+# With --input depth the world frame is the caller's frame, and the grid's corner is its
+# origin (the simulator's workspace convention).
+WORKSPACE = {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
+             "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
 
 
 class RoundRunner:
@@ -38,7 +44,8 @@ class RoundRunner:
         self.world = World(0)
         self.gripper = Gripper(self.world)
         self.intrinsic = camera.CameraIntrinsic()
-        self.extrinsic = camera.eval_side_view()
+        self.extrinsic = camera.eval_side_view()  # the current observation's first camera
+        self.views = [self.extrinsic]
         self.client = Client(cfg.server, transport=cfg.transport, timeout=cfg.request_timeout_s)
         self._cloud_pool = ThreadPoolExecutor(1, thread_name_prefix="cloud")
 
@@ -47,33 +54,62 @@ class RoundRunner:
         self.world.close()
         self.client.close()
 
-    def observe(self, rng: np.random.Generator, rgb: bool = False
-                ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray | None]:
-        """Render the side view with noise; (40^3 wire-encoded TSDF, the noisy depth image,
-        seconds spent on the 40^3 fusion, rgb or None)."""
-        depth, image = camera.render(self.world.client, self.intrinsic, self.extrinsic, rgb=rgb)
-        depth = noise.apply_noise(depth, self.cfg.noise, rng)
+    def observe(self, rng: np.random.Generator, rgb: bool = False,
+                view_rng: np.random.Generator | None = None
+                ) -> tuple[np.ndarray, list[np.ndarray], float, np.ndarray | None]:
+        """Render the views of `cfg.view` (drawn from `view_rng`; the side view needs none)
+        with noise; (40^3 wire-encoded TSDF, the noisy depth images, seconds spent on the
+        40^3 fusion, rgb of the first view or None). Sets `self.views` (T_cam_world)."""
+        self.views = camera.observation_views(self.cfg.view, view_rng)
+        self.extrinsic = self.views[0]
+        depths, image = [], None
+        for i, view in enumerate(self.views):
+            depth, img = camera.render(self.world.client, self.intrinsic, view, rgb=rgb and i == 0)
+            depths.append(noise.apply_noise(depth, self.cfg.noise, rng))
+            image = img if i == 0 else image
         t0 = time.perf_counter()
-        grid40 = tsdf.fuse([depth], [self.extrinsic], self.intrinsic).get_grid()
-        return grid40, depth, time.perf_counter() - t0, image
+        grid40 = tsdf.fuse(depths, self.views, self.intrinsic).get_grid()
+        return grid40, depths, time.perf_counter() - t0, image
 
-    def cloud_points(self, depth: np.ndarray) -> tuple[int, float]:
-        """(points in the cropped 120^3 cloud of `depth`, seconds it took)."""
+    def cloud_points(self, depths: list[np.ndarray], views: list[Transform]
+                     ) -> tuple[int, float]:
+        """(points in the cropped 120^3 cloud of `depths`, seconds it took)."""
         t0 = time.perf_counter()
-        cloud = tsdf.fuse([depth], [self.extrinsic], self.intrinsic,
+        cloud = tsdf.fuse(depths, views, self.intrinsic,
                           resolution=tsdf.CLOUD_RESOLUTION).get_cloud()
         return len(cloud), time.perf_counter() - t0
 
+    def depth_views(self, depths: list[np.ndarray]) -> list[DepthView]:
+        """The observation as a robot would send it: each depth image (beyond the far
+        plane as no return, the pixels the harness's fusion skips) with the camera's
+        pose in the world frame, which is the grid frame (workspace = identity)."""
+        intr = {"fx": self.intrinsic.fx, "fy": self.intrinsic.fy, "cx": self.intrinsic.cx,
+                "cy": self.intrinsic.cy, "width": self.intrinsic.width,
+                "height": self.intrinsic.height}
+        out = []
+        for depth, view in zip(depths, self.views, strict=True):
+            pose = view.inverse()
+            out.append(DepthView(intr, (pose.translation, pose.quat),
+                                 np.where(depth <= camera.FAR, depth, 0.0).astype(np.float32)))
+        return out
+
     def detect(self, model: ModelRef, volume: np.ndarray, seed: int,
-               retries: list[dict[str, Any]]) -> tuple[Any, float]:
-        """One detect request with retry and backoff; (response, client-side latency ms)."""
+               retries: list[dict[str, Any]], depths: list[np.ndarray] | None = None
+               ) -> tuple[Any, float]:
+        """One detect request with retry and backoff; (response, client-side latency ms).
+        With `cfg.input` "depth" it sends `depths` (the images `volume` was fused from)."""
         cfg = self.cfg
         options = cfg.detect_options()
 
         def call() -> tuple[Any, float]:
             t0 = time.perf_counter()
-            resp = self.client.detect(volume, model=model.name, version=model.version,
-                                      seed=seed, **options)
+            if cfg.input == "depth":
+                resp = self.client.detect_views(self.depth_views(depths or []), WORKSPACE,
+                                                model=model.name, version=model.version,
+                                                seed=seed, **options)
+            else:
+                resp = self.client.detect(volume, model=model.name, version=model.version,
+                                          seed=seed, **options)
             return resp, 1000.0 * (time.perf_counter() - t0)
 
         def note(exc: BaseException, delay: float) -> None:
@@ -102,6 +138,7 @@ class RoundRunner:
         phases["scene"] = time.perf_counter() - t_start
         objects = self.world.num_objects
         rng = np.random.default_rng(noise_seed(seed, round_id))
+        view_rng = np.random.default_rng(view_seed(seed, round_id))
         rule = metrics.ConsecutiveFailures(cfg.max_consecutive_failures)
         steps: list[dict[str, Any]] = []
         retries: list[dict[str, Any]] = []
@@ -125,15 +162,15 @@ class RoundRunner:
                 break
             snap = capture and step < cfg.figure_steps
             t0 = time.perf_counter()
-            volume, depth, integration_s, rgb = self.observe(rng, rgb=snap)
+            volume, depths, integration_s, rgb = self.observe(rng, rgb=snap, view_rng=view_rng)
             phases["observe"] += time.perf_counter() - t0
             # The 120^3 cloud only decides whether the workspace looks empty (docs/simulation.md,
             # benchmark); it is fused while the server works on the request, whose answer is
             # dropped when the cloud is empty, so the outcome is the same as in sequence.
-            cloud = self._cloud_pool.submit(self.cloud_points, depth)
+            cloud = self._cloud_pool.submit(self.cloud_points, depths, self.views)
             t0 = time.perf_counter()
             resp, latency_ms = self.detect(model, volume, detect_seed(seed, round_id, step),
-                                           retries)
+                                           retries, depths)
             phases["detect"] += time.perf_counter() - t0
             cloud_points, cloud_s = cloud.result()
             phases["cloud"] += cloud_s

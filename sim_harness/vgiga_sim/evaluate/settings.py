@@ -7,7 +7,7 @@ from typing import Any, Self
 
 import numpy as np
 
-from vgiga_sim import noise
+from vgiga_sim import camera, noise
 from vgiga_sim.objects import get_object_set
 from vgiga_sim.scenes import get_scene_kind
 
@@ -15,7 +15,10 @@ DEFAULT_SEEDS = (0, 1, 2, 3, 4)
 # Keys that define what a round means: a rerun into the same --out must not change them,
 # or old and new rounds would be averaged together.
 PROTOCOL_KEYS = ("scene", "object_set", "noise", "num_objects", "max_consecutive_failures",
-                 "num_samples", "max_grasps", "min_quality", "temperature")
+                 "num_samples", "max_grasps", "min_quality", "temperature", "view", "input")
+# What runs made before a key existed did, for resuming them.
+PROTOCOL_BEFORE = {"view": "side", "input": "tsdf"}
+INPUTS = ("tsdf", "depth")
 
 
 class EvaluationError(RuntimeError):
@@ -91,6 +94,8 @@ class EvalConfig(RunSettings):
     figure_steps: int = 3
     max_failed_rounds: int = 3
     ray_address: str | None = None  # run rounds on Ray actors ("local": a private instance)
+    view: str = "side"  # camera.VIEW_KINDS: the side view, one cap view, or several fused
+    input: str = "tsdf"  # what the harness sends: its fused TSDF, or the depth images
 
     def detect_options(self) -> dict[str, Any]:
         """The detect request's options this run sets (the rest: the server's defaults)."""
@@ -111,6 +116,10 @@ class EvalConfig(RunSettings):
             raise ValueError(f"workers must be >= 1, got {self.workers}")
         if self.max_consecutive_failures < 1:
             raise ValueError("max_consecutive_failures must be >= 1")
+        if self.view not in camera.VIEW_KINDS:
+            raise ValueError(f"unknown view {self.view!r}; known: {', '.join(camera.VIEW_KINDS)}")
+        if self.input not in INPUTS:
+            raise ValueError(f"input must be one of {', '.join(INPUTS)}, got {self.input!r}")
 
 
 @dataclass(frozen=True)
@@ -154,6 +163,11 @@ def scene_seed(seed: int, round_id: int) -> int:
 def noise_seed(seed: int, round_id: int) -> int:
     """Seed of the depth-noise RNG of a round (same first observation for every model)."""
     return derive_seed(seed, round_id, 1)
+
+
+def view_seed(seed: int, round_id: int) -> int:
+    """Seed of a round's camera draws (`--view random|multi`; same cameras for every model)."""
+    return derive_seed(seed, round_id, 3)
 
 
 def detect_seed(seed: int, round_id: int, step: int) -> int:
