@@ -5,7 +5,8 @@
 
 Prints, for the recorded 640 x 480 example view (client/examples/depth/):
 - fusion: p50 / p90 of `vgiga_proto.fusion.TsdfFusion.integrate` of the view into a fresh
-  40^3 volume (the fusion alone; target: p50 <= 10 ms on the 2-core machine);
+  40^3 volume (the fusion alone; target: p50 <= 10 ms on the 2-core machine), and its CPU
+  time, in a process whose allocator is tuned as the server's is;
 - request: p50 of the service's whole depth path before inference
   (`contract.request_from_json`: base64, PNG or raw decoding, the checks, fusion) for the
   PNG form and the raw float32 form, against the TSDF request's;
@@ -61,8 +62,14 @@ def _load_example() -> tuple[np.ndarray, dict, dict, dict, bytes]:
 
 
 def bench_fusion(repeats: int) -> None:
+    from vgiga.inference import retain_freed_memory
     from vgiga_proto.fusion import Intrinsics, TsdfFusion, cam_from_grid, pose_matrix
     from vgiga_service.contract import request_from_json
+
+    # The server's process keeps freed memory (the model core tunes glibc's malloc when a
+    # detector is built); measured without it, every fusion's temporaries are fresh pages
+    # (about twice the CPU time on the development machine).
+    tuned = retain_freed_memory()
 
     depth, intr, cam, ws, png = _load_example()
     k = Intrinsics(**intr)
@@ -74,7 +81,7 @@ def bench_fusion(repeats: int) -> None:
     load = Path("/proc/loadavg").read_text().split()[0] if Path("/proc/loadavg").exists() else "?"
     print(f"fusion of one {k.width}x{k.height} view into 40^3: p50 {_p(ts, 50):.2f} ms, "
           f"p90 {_p(ts, 90):.2f} ms, CPU time p50 {_p(cpu, 50):.2f} ms ({repeats} runs, "
-          f"load average {load}; target p50 <= 10 ms)")
+          f"load average {load}, malloc tuned as in the server: {tuned}; target p50 <= 10 ms)")
     raw = np.nan_to_num(depth, nan=0.0).astype("<f4")
     bodies = {
         "png (uint16 mm)": {"depth": {"shape": list(depth.shape), "dtype": "uint16",
