@@ -43,7 +43,7 @@ from vgiga_service.contract import (
     request_from_views,
     wire_mesh,
 )
-from vgiga_service.errors import invalid
+from vgiga_service.errors import ErrorKind, ServiceError, invalid
 
 DTYPES = {"FP32": "<f4", "FP64": "<f8", "INT32": "<i4", "INT64": "<i8", "UINT8": "u1",
           "UINT16": "<u2", "BOOL": "?"}
@@ -202,7 +202,8 @@ def _views_from_tensors(by_name: dict[str, OipTensor], params: Mapping[str, Any]
     shape = [1, *d.shape] if len(d.shape) == 2 else list(d.shape)
     n, h, w = shape
     if n > views.MAX_VIEWS:
-        raise invalid("depth", f"{n} views, the limit is {views.MAX_VIEWS}")
+        raise ServiceError(ErrorKind.TOO_LARGE, f"depth: {n} views, the limit is "
+                           f"{views.MAX_VIEWS}", field="depth")
     intr = _rows(by_name.get("intrinsics"), 4, n, "intrinsics", "fx, fy, cx, cy in pixels")
     cams = _rows(by_name.get("camera_pose"), 7, n, "camera_pose", "x, y, z, qx, qy, qz, qw")
     (ws,) = _rows(by_name.get("workspace"), 7, 1, "workspace", "x, y, z, qx, qy, qz, qw")
