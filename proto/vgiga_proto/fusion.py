@@ -28,6 +28,7 @@ grid coordinates to camera coordinates (OpenCV axes: x right, y down, z forward)
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -76,14 +77,12 @@ class TsdfFusion:
                              f"{intrinsics.height}x{intrinsics.width}")
         idx, z, u, v = self._project(intrinsics, cam_from_grid)
         visible = int(idx.size)
-        d = depth.reshape(-1)[v * intrinsics.width + u]
+        pixel = v * intrinsics.width + u
+        d = np.take(depth.reshape(-1), pixel)
         with np.errstate(invalid="ignore"):
-            seen = (d > 0) & (d <= max_depth)  # False for NaN
-        idx, z, u, v, d = idx[seen], z[seen], u[seen], v[seen], d[seen]
-        fx, fy, cx, cy = _f32(intrinsics)
-        xr = (u.astype(np.float32) - cx) * (np.float32(1.0) / fx)
-        yr = (v.astype(np.float32) - cy) * (np.float32(1.0) / fy)
-        sdf = (d - z) * np.sqrt(xr * xr + yr * yr + np.float32(1.0))
+            seen = np.flatnonzero((d > 0) & (d <= max_depth))  # not NaN
+        idx, z, pixel, d = idx[seen], z[seen], pixel[seen], d[seen]
+        sdf = (d - z) * np.take(_ray_lengths(intrinsics), pixel)
         near = sdf > -np.float32(self.truncation)
         idx = idx[near]
         t_new = np.minimum(np.float32(1.0),
@@ -188,6 +187,19 @@ class TsdfFusion:
                     out += wgt * self.tsdf[i0[:, 0] + dx, i0[:, 1] + dy, i0[:, 2] + dz]
         return out
 
+
+
+@functools.lru_cache(maxsize=8)
+def _ray_lengths(intrinsics: Intrinsics) -> np.ndarray:
+    """Per pixel (flat, C order), the length of the ray through it per unit of z-depth,
+    sqrt(1 + x'^2 + y'^2): what turns a z difference into a distance along the ray
+    (Open3D's depth-to-camera-distance multiplier image, in float32 as it computes it)."""
+    fx, fy, cx, cy = _f32(intrinsics)
+    xr = (np.arange(intrinsics.width, dtype=np.float32) - cx) * (np.float32(1.0) / fx)
+    yr = (np.arange(intrinsics.height, dtype=np.float32) - cy) * (np.float32(1.0) / fy)
+    lengths = np.sqrt(xr[None, :] * xr[None, :] + yr[:, None] * yr[:, None] + np.float32(1.0))
+    lengths.setflags(write=False)
+    return lengths.reshape(-1)
 
 
 def _f32(intrinsics: Intrinsics) -> tuple[np.float32, np.float32, np.float32, np.float32]:
