@@ -344,3 +344,30 @@ def test_oip_depth_inputs_answer_as_detect_views_does(server: Server, scene_dept
                    headers={"Inference-Header-Content-Length": str(len(head)),
                             "Content-Type": "application/octet-stream"})
     assert r.status_code == 422 and r.json()["error"].startswith("views[0].depth:"), r.text
+
+
+def test_cli_detects_from_the_recorded_example_in_its_frame(server: Server) -> None:
+    import subprocess
+    import sys
+
+    args = [sys.executable, "-m", "vgiga_cli", "detect", "--server", server.url, "--json",
+            "--depth", str(EXAMPLE / "depth.png"), "--intrinsics", str(EXAMPLE / "intrinsics.json"),
+            "--camera-pose", str(EXAMPLE / "camera_pose.json"),
+            "--workspace", str(EXAMPLE / "workspace.json"), "--frame", "base",
+            "--model", "giga", "--max-grasps", "3", "--min-quality", "0"]
+    proc = subprocess.run(args, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["frame"] == "base" and len(out["grasps"]) == 3
+    # the grasps lie in the base frame: inside the turned, shifted workspace cube there
+    ws = json.loads((EXAMPLE / "workspace.json").read_text())
+    frame = Transform.from_pose([ws["position"][k] for k in "xyz"],
+                                [ws["orientation"][k] for k in "xyzw"])
+    for g in out["grasps"]:
+        p = frame.inverse().apply(np.array([g["position"][k] for k in "xyz"]))
+        assert np.all(p > 0) and np.all(p < 0.3)
+    # a missing pose file is one line naming the flag
+    bad = subprocess.run([*args[:7], "--depth", str(EXAMPLE / "depth.png"), "--workspace",
+                          str(EXAMPLE / "workspace.json")], capture_output=True, text=True,
+                         timeout=60)
+    assert bad.returncode == 1 and "--intrinsics" in bad.stderr
