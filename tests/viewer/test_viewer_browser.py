@@ -349,3 +349,44 @@ def test_evaluation_rounds_step_through(page: tuple[Any, PageLog], viewer_server
         observed = int((grid_from_entry(s["tsdf"]) > 0).sum())
         assert pg.evaluate("() => vgigaViewer.volume.observed") == observed
     screenshot(pg, "viewer-rounds", tmp_path)
+
+
+def test_depth_views_fused_and_drawn(page: tuple[Any, PageLog], viewer_server: Any,
+                                     tmp_path: Path) -> None:
+    """The recorded depth example (client/examples/depth/): the page sends the PNG with
+    its camera and workspace poses, the server fuses it; grasps, camera and the fused
+    surface are drawn in the poses' frame, and the answer is the server's own for the
+    same views."""
+    folder = REPO / "client" / "examples" / "depth"
+    files = sorted(str(p) for p in folder.iterdir() if p.suffix in (".png", ".json"))
+    pg, log = page
+    open_viewer(pg, log, viewer_server, "?max_grasps=8")
+    n = pg.evaluate("() => vgigaViewer.detects")
+    pg.set_input_files("#depth-files", files)
+    pg.wait_for_function(f"() => vgigaViewer.detects > {n} && vgigaViewer.status !== 'busy'",
+                         timeout=TIMEOUT_MS)
+    wait_done(pg, log)
+    req = pg.evaluate("() => vgigaViewer.lastRequest")
+    resp = pg.evaluate("() => vgigaViewer.lastResponse")
+    assert req["include_tsdf"] is True and len(req["views"]) == 1 and "tsdf" not in req
+    assert resp["frame"] == "base" and resp["grasps"]
+    (v,) = drawn(pg)
+    assert v["grippers"] == len(resp["grasps"]) and v["coverage"] > 0.05
+    # The fused grid the server sent back is the one drawn.
+    observed = int((np.frombuffer(__import__("base64").b64decode(resp["tsdf"]["data"]),
+                                  "<f4") > 0).sum())
+    assert pg.evaluate("() => vgigaViewer.volume.observed") == observed > 0
+    on = image_with(pg, "show-cameras", True)
+    assert image_with(pg, "show-cameras", False) != on
+    direct = httpx.post(f"{viewer_server.url}/detect", json=req, timeout=60)
+    assert direct.status_code == 200, direct.text
+    assert same_grasps(direct.json()["grasps"], resp["grasps"])
+    # A second detect on the same views (a sweep) sends no include_tsdf: the grid is known.
+    pg.fill("#sweep-temps", "0.5, 1")
+    pg.click("#sweep")
+    pg.wait_for_function("() => vgigaViewer.mode === 'sweep' && vgigaViewer.status !== 'busy'",
+                         timeout=TIMEOUT_MS)
+    wait_done(pg, log)
+    assert pg.evaluate("() => vgigaViewer.lastRequest.include_tsdf") is False
+    assert all(v["grippers"] == v["grasps"] for v in drawn(pg))
+    screenshot(pg, "viewer-depth", tmp_path)

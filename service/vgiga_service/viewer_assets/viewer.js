@@ -353,11 +353,9 @@ class View {
 
   render() { this.renderer.render(this.scene, this.camera); }
 
-  /** Look at the workspace from the front right, the whole cube in view. */
-  frame(origin, voxel) {
-    const edge = R * voxel;
-    const target = new Vector3(origin[0] + edge / 2, origin[1] + edge / 2, origin[2] + edge / 3);
-    const radius = edge * 0.75;
+  /** Look at the workspace (centred on `target`) from the front right, the cube in view. */
+  frame(target) {
+    const radius = SIZE * 0.75;
     const dir = new Vector3(0.34, -0.5, 0.4).normalize();
     const dist = radius / Math.sin((this.camera.fov * Math.PI) / 360) * 0.85;
     this.camera.position.copy(target).addScaledVector(dir, dist);
@@ -373,22 +371,30 @@ class View {
     }
   }
 
-  setVolume(volume, surface, origin, voxel) {
+  /** Draw a volume: its surface (null until known: depth views are fused by the server)
+   * and workspace in the grid's frame `volume.pose` (the pose of voxel (0, 0, 0)'s outer
+   * corner in the frame the grasps come back in), and its cameras. */
+  setVolume(volume, surface) {
     this.clearGroup("surface");
     this.clearGroup("workspace");
     this.clearGroup("cameras");
-    const m = new Mesh(surface, new MeshLambertMaterial({ color: 0xa9b1bb, side: DoubleSide }));
-    m.userData.shared = true;
-    m.position.set(origin[0], origin[1], origin[2]);
-    m.scale.setScalar(voxel / VOXEL);
-    this.groups.surface.add(m);
-    this.groups.workspace.add(workspaceObject(origin, voxel));
+    const pose = volume.pose || new Matrix4();
+    for (const name of ["surface", "workspace"]) {
+      this.groups[name].matrixAutoUpdate = false;
+      this.groups[name].matrix.copy(pose);
+      this.groups[name].matrixWorldNeedsUpdate = true;
+    }
+    if (surface) {
+      const m = new Mesh(surface, new MeshLambertMaterial({ color: 0xa9b1bb, side: DoubleSide }));
+      m.userData.shared = true;
+      this.groups.surface.add(m);
+    }
+    this.groups.workspace.add(workspaceObject([0, 0, 0], VOXEL));
+    const centre = new Vector3(SIZE / 2, SIZE / 2, TABLE_HEIGHT).applyMatrix4(pose);
     if (volume.cameras && volume.cameras.length) {
-      const e = R * voxel;
-      const centre = new Vector3(origin[0] + e / 2, origin[1] + e / 2, origin[2] + TABLE_HEIGHT);
       this.groups.cameras.add(cameraObject(volume.cameras, centre));
     }
-    this.frame(origin, voxel);
+    this.frame(new Vector3(SIZE / 2, SIZE / 2, SIZE / 3).applyMatrix4(pose));
     this.setResult(null, null);
   }
 
@@ -551,24 +557,34 @@ class View {
 // Page.
 
 let surface = null;                      // the current volume's shared surface geometry
-const ORIGIN = [0, 0, 0];
-
 function layout(titles, opts = {}) {
   for (const v of state.views) v.dispose();
   state.views = titles.map((t) => new View($("views"), t, opts));
-  if (state.volume) for (const v of state.views) v.setVolume(state.volume, surface, ORIGIN, VOXEL);
+  if (state.volume) for (const v of state.views) v.setVolume(state.volume, surface);
   $("sweep-table").textContent = "";
 }
 
-function setVolume(grid, name, extra = {}) {
-  state.volume = { grid, name, cameras: extra.cameras || [] };
+/** The volume's grid is known (loaded, or fused by the server): its surface and facts. */
+function setGrid(grid) {
+  const vol = state.volume;
+  vol.grid = grid;
   if (surface) surface.dispose();
   surface = tsdfSurface(grid);
   let observed = 0;
   for (let n = 0; n < NVOX; n++) if (grid[n] > 0) observed++;
-  $("volume-info").textContent = `${name}: ${observed} observed voxels, surface ` +
-    `${surface.getAttribute("position").count / 3} triangles` + (extra.about ? `\n${extra.about}` : "");
-  state.volume.observed = observed;
+  vol.observed = observed;
+  $("volume-info").textContent = `${vol.name}: ${observed} observed voxels, surface ` +
+    `${surface.getAttribute("position").count / 3} triangles` + (vol.about ? `\n${vol.about}` : "");
+}
+
+/** A new volume: a TSDF grid, or (grid null) depth views the server will fuse. */
+function setVolume(grid, name, extra = {}) {
+  state.volume = { grid: null, name, cameras: extra.cameras || [], about: extra.about,
+                   views: extra.views || null, pose: extra.pose || null };
+  if (surface) surface.dispose();
+  surface = null;
+  if (grid) setGrid(grid);
+  else $("volume-info").textContent = `${name}` + (extra.about ? `\n${extra.about}` : "");
   $("download-request").disabled = true;
   $("download-response").disabled = true;
 }
@@ -601,9 +617,13 @@ function requestFields(overrides = {}) {
 }
 
 async function detect(fields) {
-  if (!state.volume) throw new Error("load a volume first (an example, a file or a round)");
-  const body = Object.assign({ tsdf: { shape: [R, R, R], dtype: "float32",
-                                       data: gridToBase64(state.volume.grid) } }, fields);
+  const vol = state.volume;
+  if (!vol) throw new Error("load a volume first (an example, a file, depth views or a round)");
+  const body = vol.views
+    ? Object.assign({ views: vol.views.views, workspace: vol.views.workspace,
+                      frame: vol.views.frame, include_tsdf: vol.grid === null }, fields)
+    : Object.assign({ tsdf: { shape: [R, R, R], dtype: "float32",
+                              data: gridToBase64(vol.grid) } }, fields);
   if (body.version == null) delete body.version;
   const t0 = performance.now();
   const resp = await fetch("detect", { method: "POST", body: JSON.stringify(body),
@@ -615,6 +635,11 @@ async function detect(fields) {
   }
   state.detects++;
   Object.defineProperty(out, "_round_trip_ms", { value: performance.now() - t0, enumerable: false });
+  if (vol.views && vol.grid === null && out.tsdf) {
+    // The first detect on depth views asked for the fused grid: draw its surface now.
+    setGrid(readVolume(base64ToBytes(out.tsdf.data).buffer));
+    for (const v of state.views) v.setVolume(vol, surface);
+  }
   return { request: body, response: out };
 }
 
@@ -800,6 +825,64 @@ async function openFile(file) {
   hideRounds();
 }
 
+// --- depth views --------------------------------------------------------------------------
+
+function poseMatrix(p, what) {
+  const q = p && p.orientation, t = p && p.position;
+  if (!q || !t || [t.x, t.y, t.z, q.x, q.y, q.z, q.w].some((v) => typeof v !== "number")) {
+    throw new Error(`${what}: a pose is {"position": {x, y, z}, "orientation": {x, y, z, w}}`);
+  }
+  return new Matrix4().compose(new Vector3(t.x, t.y, t.z), new Quaternion(q.x, q.y, q.z, q.w),
+                               new Vector3(1, 1, 1));
+}
+
+/** Width, height and bit depth of a PNG file (its IHDR chunk). */
+function pngSize(bytes, name) {
+  const sig = [0x89, 0x50, 0x4e, 0x47, 0x0d, 0x0a, 0x1a, 0x0a];
+  if (bytes.length < 26 || sig.some((b, i) => bytes[i] !== b)) throw new Error(`${name} is not a PNG file`);
+  const dv = new DataView(bytes.buffer, bytes.byteOffset);
+  return { width: dv.getUint32(16), height: dv.getUint32(20), bits: bytes[24], colour: bytes[25] };
+}
+
+/** Depth views from files: 16-bit depth PNGs (sorted by name, one view each), one
+ * workspace.json, a camera_pose*.json per view and intrinsics*.json (one for all views or
+ * one per view), as in client/examples/depth/ (docs/api.md, "Detect from depth"). */
+async function openDepthViews(files) {
+  const byName = [...files].sort((a, b) => a.name.localeCompare(b.name));
+  const pngs = byName.filter((f) => f.name.toLowerCase().endsWith(".png"));
+  const json = async (f) => {
+    try { return JSON.parse(await f.text()); } catch (e) { throw new Error(`${f.name}: not JSON (${e.message})`); }
+  };
+  const pick = (word) => byName.filter((f) => f.name.toLowerCase().endsWith(".json") && f.name.includes(word));
+  const intr = await Promise.all(pick("intrinsics").map(json));
+  const poses = await Promise.all(pick("camera_pose").map(json));
+  const ws = await Promise.all(pick("workspace").map(json));
+  if (!pngs.length) throw new Error("depth views: choose the depth PNG(s) with their JSON files");
+  if (ws.length !== 1) throw new Error(`depth views: one workspace.json is needed, got ${ws.length}`);
+  if (poses.length !== pngs.length) throw new Error(`depth views: ${pngs.length} depth PNG(s) need as many camera_pose*.json, got ${poses.length}`);
+  if (intr.length !== 1 && intr.length !== pngs.length) throw new Error(`depth views: one intrinsics.json for all views or one per view, got ${intr.length}`);
+  const scale = numField("depth-scale", 1e-9, 1);
+  const views = [], cameras = [];
+  for (let n = 0; n < pngs.length; n++) {
+    const bytes = new Uint8Array(await pngs[n].arrayBuffer());
+    const size = pngSize(bytes, pngs[n].name);
+    const k = intr.length === 1 ? intr[0] : intr[n];
+    if (size.bits !== 16 || size.colour !== 0) throw new Error(`${pngs[n].name}: a depth PNG is 16-bit greyscale, this one has ${size.bits} bits, colour type ${size.colour}`);
+    if (k.width !== size.width || k.height !== size.height) throw new Error(`${pngs[n].name} is ${size.width} x ${size.height}, its intrinsics say ${k.width} x ${k.height}`);
+    views.push({ depth: { shape: [size.height, size.width], dtype: "uint16", encoding: "png",
+                          data: bytesToBase64(bytes) },
+                 depth_scale: scale, intrinsics: k, camera_pose: poses[n] });
+    const m = poseMatrix(poses[n], `camera pose of ${pngs[n].name}`).transpose().elements;
+    cameras.push({ T_world_cam: [0, 1, 2, 3].map((r) => m.slice(4 * r, 4 * r + 4)), intrinsic: k });
+  }
+  const pose = poseMatrix(ws[0], "workspace.json");
+  setVolume(null, `${pngs.length} depth view(s): ${pngs.map((f) => f.name).join(", ")}`,
+            { views: { views, workspace: ws[0], frame: "base" }, cameras, pose,
+              about: "the server fuses the views; grasps, cameras and the workspace are in the frame of the poses (\"base\")" });
+  $("example").value = "";
+  hideRounds();
+}
+
 // --- evaluation rounds ---------------------------------------------------------------------
 
 function hideRounds() { state.rounds = null; $("rounds").hidden = true; }
@@ -874,6 +957,10 @@ async function main() {
   $("upload").addEventListener("change", () => {
     const f = $("upload").files[0];
     if (f) run(`file ${f.name}`, async () => { await openFile(f); await detectSingle(); });
+  });
+  $("depth-files").addEventListener("change", () => {
+    const fs = [...$("depth-files").files];
+    if (fs.length) run("depth views", async () => { await openDepthViews(fs); await detectSingle(); });
   });
   $("rounds-file").addEventListener("change", () => {
     const fs = [...$("rounds-file").files];
