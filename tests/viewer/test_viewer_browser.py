@@ -378,6 +378,7 @@ def test_depth_views_fused_and_drawn(page: tuple[Any, PageLog], viewer_server: A
     assert pg.evaluate("() => vgigaViewer.volume.observed") == observed > 0
     on = image_with(pg, "show-cameras", True)
     assert image_with(pg, "show-cameras", False) != on
+    image_with(pg, "show-cameras", True)
     direct = httpx.post(f"{viewer_server.url}/detect", json=req, timeout=60)
     assert direct.status_code == 200, direct.text
     assert same_grasps(direct.json()["grasps"], resp["grasps"])
