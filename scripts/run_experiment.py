@@ -14,7 +14,8 @@ them). The layout of one run, RUN = the file's stem:
   MODELS/NAME/VERSION when the declaration has [ship], else into RUNS/RUN/repo, a copy of
   MODELS, as `<model>-RUN` version 1 (a version is written once: an existing one is kept);
 - [evaluate] and [diversity] serve that repository on loopback and run `vgiga evaluate` /
-  `vgiga diversity` into RUNS/RUN/eval-KIND and RUNS/RUN/div-KIND.
+  `vgiga diversity` into RUNS/RUN/eval-KIND and RUNS/RUN/div-KIND, on the blocks object
+  sets unless the table's `objects` names another.
 
 The keys (see experiments/README.md for the runs): top level `summary`, `model`, `set`
 (ModelConfig overrides, as `vgiga train --set`), `outputs` (where the outputs of the run
@@ -53,8 +54,11 @@ STAGE_KEYS: dict[str, tuple[type | tuple[type, ...], Any]] = {
 REQUIRED = {"name", "dataset", "lr"}
 CALIBRATE_KEYS = {"dataset"}
 SHIP_KEYS = {"name", "version"}
-EVALUATE_KEYS = {"scenes", "rounds", "seeds", "compare", "min_quality", "workers"}
-DIVERSITY_KEYS = {"scenes", "compare", "min_quality", "temperatures", "test_scenes"}
+EVALUATE_KEYS = {"scenes", "objects", "rounds", "seeds", "compare", "min_quality", "workers"}
+DIVERSITY_KEYS = {"scenes", "objects", "compare", "min_quality", "temperatures", "test_scenes"}
+# Every declared run was measured on the procedural test sets, which `vgiga evaluate` names
+# "blocks" since the household sets became its default (docs/objects.md).
+DEFAULT_EVAL_OBJECTS = "blocks"
 SCENE_KINDS = {"pile", "packed"}
 
 
@@ -239,7 +243,8 @@ def plan(path: Path, exp: dict[str, Any], data: Path, runs: Path, models: Path,
             cfg = exp[table]
             served = [f"{name}:{version}", *cfg.get("compare", [])]
             for kind in cfg.get("scenes", ["pile", "packed"]):
-                argv = [*vg, command, "--server", server, "--scene", kind]
+                argv = [*vg, command, "--server", server, "--scene", kind,
+                        "--objects", str(cfg.get("objects", DEFAULT_EVAL_OBJECTS))]
                 for m in served:
                     argv += ["--model", m]
                 if table == "evaluate":
