@@ -2,7 +2,10 @@
 
 Sources (docs/objects.md has the table, the licences and the reasoning behind each value):
 - `robosuite` (MIT licence): bottle, milk carton, cereal box, can, bread, lemon, from
-  `robosuite/models/assets/objects/meshes/` (metric, z up);
+  `robosuite/models/assets/objects/meshes/` (metric, z up). These six files are vendored,
+  byte for byte, with robosuite's licence in `assets/household/robosuite/`
+  (`scripts/refresh_household_meshes.sh` takes them from the pinned wheel): installing
+  robosuite for them would bring MuJoCo, numba and OpenCV, about 1 GB;
 - `pybullet` (zlib licence; its `pybullet_data` folder): mug, duck, teddy bear, bunny,
   toy ball, brick, wooden block, prism, ring.
 
@@ -131,23 +134,33 @@ class HouseholdError(ObjectLoadError):
     """A household item's package is missing or its mesh cannot be prepared."""
 
 
+# robosuite's six meshes, vendored (the module docstring says why), with its version
+VENDORED = {"robosuite": Path(__file__).parent / "assets" / "household" / "robosuite"}
+
+
 def package_root(package: str) -> Path:
-    """Folder of an installed distribution's files, found without importing it (importing
-    robosuite would import MuJoCo)."""
-    module = {"robosuite": "robosuite", "pybullet": "pybullet_data"}[package]
-    spec = importlib.util.find_spec(module)
+    """Folder of a distribution's files: the vendored copy, or the installed package's,
+    found without importing it."""
+    if package in VENDORED:
+        return VENDORED[package]
+    spec = importlib.util.find_spec({"pybullet": "pybullet_data"}[package])
     if spec is None or not spec.submodule_search_locations:
         raise HouseholdError(f"household objects need the {package!r} package: "
                              "pip install 'vgiga[sim]'")
-    folder = Path(next(iter(spec.submodule_search_locations)))
-    return folder if package == "robosuite" else folder.parent
+    return Path(next(iter(spec.submodule_search_locations))).parent
 
 
 def package_version(package: str) -> str:
+    if package in VENDORED:
+        return (VENDORED[package] / "VERSION").read_text().strip()
     return importlib.metadata.version(package)
 
 
 def source_file(item: HouseholdItem) -> Path:
+    """The mesh file; `item.path` is its path inside the source package (the vendored
+    copies keep only the file name)."""
+    if item.package in VENDORED:
+        return VENDORED[item.package] / Path(item.path).name
     return package_root(item.package) / item.path
 
 
