@@ -81,6 +81,13 @@ class FieldSpec:
         return "--" + self.name.replace("_", "-")
 
 
+# The request's volume input, declared beside FIELDS: either `tsdf` (the grid itself) or
+# depth `views` that the server fuses in the `workspace` pose, with `frame` (the caller
+# frame's name, echoed back) and `include_tsdf` (return the fused grid) (docs/api.md,
+# "Detect from depth"). Their structured values are parsed by the service's views layer;
+# every other request field is in FIELDS.
+INPUT_FIELDS = frozenset({"tsdf", "views", "workspace", "frame", "include_tsdf"})
+
 FIELDS: dict[str, FieldSpec] = {
     f.name: f
     for f in (

@@ -31,7 +31,7 @@ import numpy as np
 
 from vgiga.grasps import DetectParams, DetectResult, TsdfVolume
 from vgiga_proto import grid, request, vgiga_pb2
-from vgiga_proto.request import FIELDS, TSDF_DTYPE, TSDF_NBYTES, FieldError
+from vgiga_proto.request import FIELDS, INPUT_FIELDS, TSDF_DTYPE, TSDF_NBYTES, FieldError
 from vgiga_service import views
 from vgiga_service.errors import ErrorKind, ServiceError, invalid
 
@@ -150,7 +150,7 @@ def request_from_json(body: Any) -> DetectRequest:
     if not isinstance(body, dict):
         raise invalid("body", f"must be a JSON object, got {type(body).__name__}")
     if "views" in body or "workspace" in body:
-        fields = parse_fields({k: v for k, v in body.items() if k not in VIEW_FIELDS},
+        fields = parse_fields({k: v for k, v in body.items() if k not in INPUT_FIELDS},
                               from_text=False)
         include = body.get("include_tsdf", False)
         if not isinstance(include, bool):
@@ -175,9 +175,6 @@ def request_from_json(body: Any) -> DetectRequest:
     except (binascii.Error, ValueError):
         raise invalid("tsdf.data", "is not valid base64") from None
     return build_request(request.grid_from_bytes(data), fields)
-
-
-VIEW_FIELDS = frozenset({"views", "workspace", "frame", "include_tsdf", "tsdf"})
 
 
 def request_from_views(vreq: views.ViewRequest, fields: Mapping[str, Any], include_tsdf: bool,

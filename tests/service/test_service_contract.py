@@ -16,7 +16,7 @@ from vgiga.grasps import DetectParams, DetectResult, TsdfVolume
 from vgiga.synthetic import demo_tsdf
 from vgiga_client import Client
 from vgiga_proto import grid, vgiga_pb2
-from vgiga_proto.request import FIELDS
+from vgiga_proto.request import FIELDS, INPUT_FIELDS
 from vgiga_service import oip
 from vgiga_service.app import Call, Service
 from vgiga_service.contract import (
@@ -39,7 +39,8 @@ _PROTO_TYPES = {"int": "TYPE_INT64", "float": "TYPE_DOUBLE", "bool": "TYPE_BOOL"
 
 def test_the_grpc_request_has_every_declared_field_and_no_other() -> None:
     desc = vgiga_pb2.DetectRequest.DESCRIPTOR
-    assert set(desc.fields_by_name) - {"tsdf"} == set(FIELDS)
+    assert set(desc.fields_by_name) - INPUT_FIELDS == set(FIELDS)
+    assert set(desc.fields_by_name) >= INPUT_FIELDS
     for name, spec in FIELDS.items():
         f = desc.fields_by_name[name]
         assert f.has_presence, f"{name}: must be `optional` so absent differs from zero"
