@@ -112,6 +112,14 @@ def start_server(repo: Path, log: Path, *args: str, env: dict | None = None,
     return Server(proc, ports["http_port"], ports["grpc_port"], log, lines)
 
 
+def metric(text: str, name: str) -> float:
+    """One series' value in Prometheus text (`name` with its labels as exposed), else 0."""
+    for line in text.splitlines():
+        if line.split(" ")[0] == name:
+            return float(line.rsplit(" ", 1)[1])
+    return 0.0
+
+
 OIP_DTYPES = {"FP64": "<f8", "FP32": "<f4", "INT32": "<i4"}
 
 

@@ -8,6 +8,7 @@ case needs a server that misbehaves on purpose (closes after answering, answers 
 from __future__ import annotations
 
 import http.server
+import select
 import socket
 import threading
 import time
@@ -35,13 +36,28 @@ def test_one_client_shared_by_threads_gives_the_sequential_answers(
     assert shared == alone
 
 
+def wait_closed_by_peer(sock: socket.socket | None, timeout: float) -> None:
+    """Wait until the other end of the idle connection `sock` has closed it (it reads as
+    end of file), failing after `timeout` s."""
+    assert sock is not None, "no connection was kept alive"
+    end = time.monotonic() + timeout
+    while True:
+        left = end - time.monotonic()
+        assert left > 0, f"the server did not close the idle connection in {timeout} s"
+        if select.select([sock], [], [], left)[0]:
+            assert sock.recv(1, socket.MSG_PEEK) == b"", "unexpected bytes on an idle socket"
+            return
+
+
 def test_a_connection_the_server_closed_when_idle_is_replaced(server: Server,
                                                               tsdf: np.ndarray) -> None:
-    # uvicorn closes a keep-alive connection after 5 s without a request.
+    # uvicorn closes a keep-alive connection after 5 s without a request (its default
+    # timeout_keep_alive, which the server does not change): that wait is the case under
+    # test, so it is waited for on the socket, not shortened.
     with Client(server.url) as c:
         first = c.detect(tsdf, **FAST)
         conn = c._t.http._conns[threading.current_thread()]  # type: ignore[union-attr]
-        time.sleep(5.5)
+        wait_closed_by_peer(conn.sock, 30.0)
         again = c.detect(tsdf, **FAST)
     assert again.grasps == first.grasps
     assert c._t.http._conns == {}  # type: ignore[union-attr]  # closed with the client
@@ -50,12 +66,14 @@ def test_a_connection_the_server_closed_when_idle_is_replaced(server: Server,
 
 class _Misbehaving(http.server.BaseHTTPRequestHandler):
     """/close: answers, then drops the connection without saying so (as an idle timeout
-    does); /slow: answers after 1 s; /drop: closes without answering; /html: a web page;
-    /redirect: 307; anything else: {"ok": true}."""
+    does); /slow: answers once the test sets `release` (after its client gave up); /drop:
+    closes without answering; /html: a web page; /redirect: 307; anything else:
+    {"ok": true}."""
 
     protocol_version = "HTTP/1.1"
     seen: ClassVar[list[str]] = []
     connections: ClassVar[set[tuple[str, int]]] = set()
+    release: ClassVar[threading.Event] = threading.Event()
 
     def log_message(self, *args: object) -> None:
         pass
@@ -71,7 +89,7 @@ class _Misbehaving(http.server.BaseHTTPRequestHandler):
             self.close_connection = True
             return
         if self.path.startswith("/p/slow"):
-            time.sleep(1.0)
+            type(self).release.wait(30)
         body, kind, status = b'{"ok": true}', "application/json", 200
         if self.path.startswith("/p/html"):  # a proxy's or another service's page
             body, kind = b"<html><body>Welcome</body></html>", "text/html"
@@ -93,10 +111,12 @@ class _Misbehaving(http.server.BaseHTTPRequestHandler):
 @pytest.fixture
 def odd_server() -> Iterator[str]:
     _Misbehaving.seen, _Misbehaving.connections = [], set()
+    _Misbehaving.release = threading.Event()
     srv = http.server.ThreadingHTTPServer(("127.0.0.1", 0), _Misbehaving)
     t = threading.Thread(target=srv.serve_forever, daemon=True)
     t.start()
     yield f"http://127.0.0.1:{srv.server_address[1]}/p"
+    _Misbehaving.release.set()
     srv.shutdown()
     srv.server_close()
 
@@ -104,7 +124,7 @@ def odd_server() -> Iterator[str]:
 def test_stale_keep_alive_is_retried_once_on_a_new_connection(odd_server: str) -> None:
     s = HttpSession(odd_server, timeout=5.0)
     assert s.request("GET", "/close", params={"q": "a b"}).json() == {"ok": True}
-    time.sleep(0.1)  # the server has closed its end by now
+    wait_closed_by_peer(s._conns[threading.current_thread()].sock, 10.0)
     assert s.request("GET", "/close").json() == {"ok": True}
     assert _Misbehaving.seen == ["/p/close?q=a+b", "/p/close"]
     assert len(_Misbehaving.connections) == 2
@@ -123,6 +143,7 @@ def test_a_late_answer_is_a_deadline_and_the_session_recovers(odd_server: str) -
     s = HttpSession(odd_server, timeout=5.0)
     with pytest.raises(DeadlineExceeded, match="no answer in time"):
         s.request("GET", "/slow", timeout=0.2)
+    _Misbehaving.release.set()  # the answer comes now, late, on the abandoned connection
     assert s.request("GET", "/fine").json() == {"ok": True}
     s.close()
     with pytest.raises(ConnectionFailed, match="closed"):

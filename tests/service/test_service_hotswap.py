@@ -21,7 +21,7 @@ import httpx
 import numpy as np
 import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
-from serverproc import FAST, Server, start_server, write_version
+from serverproc import FAST, Server, metric, start_server, write_version
 
 from vgiga_client import Client, VgigaError
 from vgiga_proto import vgiga_pb2, vgiga_pb2_grpc
@@ -96,6 +96,19 @@ class Load:
             t.join(60)
 
 
+def wait_engine_holds(server: Server, n: int, busy: threading.Thread,
+                      timeout: float = 60.0) -> None:
+    """Wait until the server's engine holds at least `n` requests (queued or running, as
+    `vgiga_queued_requests` on /metrics reports it): a request counts there only once its
+    model version is resolved. Fails if `busy` (the request awaited) ends first."""
+    end = time.monotonic() + timeout
+    with httpx.Client(base_url=server.url, timeout=30) as c:
+        while metric(c.get("/metrics").text, "vgiga_queued_requests") < n:
+            assert busy.is_alive(), "the request ended before it was seen in the engine"
+            assert time.monotonic() < end, f"the engine never held {n} requests"
+            time.sleep(0.01)
+
+
 def reload(server: Server, headers: dict | None = None) -> httpx.Response:
     return httpx.post(f"{server.url}/models/vgiga/reload", timeout=120,
                       headers=AUTH if headers is None else headers)
@@ -111,11 +124,13 @@ def test_hot_swap_under_load_loses_no_request(server: Server, swap_repo: Path,
             slow["resp"] = c.detect(tsdf, num_samples=48, max_grasps=2, min_quality=0.0)
 
     with Load(server, tsdf) as load:
-        time.sleep(1.0)
+        load.wait_for(lambda answers: len(answers) >= 3)  # version 1 answers under load
         digests[2] = digest(write_version(swap_repo, "vgiga", 2, seed=1))
         in_flight = threading.Thread(target=slow_request)
         in_flight.start()
-        time.sleep(0.1)  # it has reached the server and resolved its version
+        # it has reached the engine, so resolved its version: the three load threads
+        # hold at most one request each there, the fourth is this one
+        wait_engine_holds(server, 4, in_flight)
         r = reload(server)
         swapped_at = time.monotonic()
         assert r.status_code == 200, r.text
@@ -314,7 +329,7 @@ def test_sigterm_drains_requests_in_flight(server: Server, tsdf: np.ndarray) -> 
 
     t = threading.Thread(target=slow_request)
     t.start()
-    time.sleep(0.3)
+    wait_engine_holds(server, 1, t)  # in flight: past the draining check, in the engine
     server.signal(signal.SIGTERM)
     t.join(60)
     assert result["resp"].model.version == 4

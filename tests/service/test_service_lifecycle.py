@@ -23,7 +23,7 @@ import grpc
 import httpx
 import numpy as np
 import pytest
-from serverproc import FAST, Server, demo_grid, start_server, write_version
+from serverproc import FAST, Server, demo_grid, metric, start_server, write_version
 from test_service_repository import hostile_copy
 
 from vgiga_client import Client
@@ -183,14 +183,6 @@ def test_a_hostile_version_is_refused_in_seconds_while_another_model_reloads(
 # --- callers that go away -------------------------------------------------------------
 
 
-def _metric(text: str, name: str) -> float:
-    """One series' value in Prometheus text (`name` with its labels as exposed), else 0."""
-    for line in text.splitlines():
-        if line.split(" ")[0] == name:
-            return float(line.rsplit(" ", 1)[1])
-    return 0.0
-
-
 def test_requests_whose_callers_went_away_are_dropped_unseen(bad_server: Server) -> None:
     """While the worker is busy with a long detect, three requests queue behind it: an HTTP
     client that closes its connection, a gRPC call cancelled, a gRPC call whose deadline
@@ -213,7 +205,7 @@ def test_requests_whose_callers_went_away_are_dropped_unseen(bad_server: Server)
     worker.start()
 
     def queued() -> float:
-        return _metric(c.get("/metrics").text, "vgiga_queued_requests")
+        return metric(c.get("/metrics").text, "vgiga_queued_requests")
 
     while queued() < 1:  # the busy request has reached the engine
         assert not busy_done.wait(0.02)
@@ -240,9 +232,9 @@ def test_requests_whose_callers_went_away_are_dropped_unseen(bad_server: Server)
     worker.join(300)
     ch.close()
     after = c.get("/metrics").text
-    assert _metric(after, dropped) - _metric(before, dropped) == 3
+    assert metric(after, dropped) - metric(before, dropped) == 3
     batches = "vgiga_batch_size_count"
-    assert _metric(after, batches) - _metric(before, batches) == 1
+    assert metric(after, batches) - metric(before, batches) == 1
 
 
 # --- TLS --------------------------------------------------------------------------------

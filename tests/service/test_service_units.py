@@ -90,9 +90,11 @@ class _SlowModel:
     def __init__(self) -> None:
         self.calls: list[int] = []
         self.gate = threading.Event()
+        self.computing = threading.Event()  # set when a detect starts (the worker is busy)
 
     def detect(self, vol: TsdfVolume, params: DetectParams, max_samples: int | None = None,
                cancelled: Callable[[], bool] | None = None) -> str:
+        self.computing.set()
         self.gate.wait(5)
         self.calls.append(1)
         return f"r{params.seed}"
@@ -136,6 +138,19 @@ def test_engine_workers_keep_the_thread_count_they_started_with() -> None:
         engine.stop()
 
 
+async def _until(done: Callable[[], bool], what: str, timeout: float = 10.0) -> None:
+    """Yield to the event loop until `done()` holds; fail naming `what` after `timeout` s."""
+    end = time.monotonic() + timeout
+    while not done():
+        assert time.monotonic() < end, f"not within {timeout} s: {what}"
+        await asyncio.sleep(0.005)
+
+
+async def _worker_busy(model: _SlowModel) -> None:
+    """Wait until the engine's worker is inside `model.detect` (blocked on its gate)."""
+    assert await asyncio.to_thread(model.computing.wait, 10), "the worker never started"
+
+
 def _started_engine(model: object) -> tuple[InferenceEngine, object, TsdfVolume]:
     """A one-worker engine (batches of up to 4) serving `model` as m version 1."""
     from vgiga_service.repository import LoadedVersion
@@ -152,12 +167,15 @@ def test_engine_batches_what_is_queued_and_drops_expired_requests() -> None:
 
     async def scenario() -> list:
         first = asyncio.ensure_future(engine.run(entry, vol, DetectParams(seed=0), None))
-        await asyncio.sleep(0.2)  # the worker now blocks on request 0
+        await _worker_busy(model)  # the worker now blocks on request 0
         late = asyncio.ensure_future(engine.run(entry, vol, DetectParams(seed=99),
                                                 time.monotonic() + 0.05))
         rest = [asyncio.ensure_future(engine.run(entry, vol, DetectParams(seed=s), None))
                 for s in (1, 2, 3)]
-        await asyncio.sleep(0.2)
+        # the late request's caller gives up while it is queued; the others queue too
+        await asyncio.wait({late}, timeout=10)
+        assert late.done(), "the 50 ms deadline did not end the queued request"
+        await _until(lambda: engine.pending == 5, "1 running + 4 queued requests")
         model.gate.set()
         return await asyncio.gather(first, late, *rest, return_exceptions=True)
 
@@ -194,11 +212,11 @@ def test_one_failing_request_does_not_fail_the_others_in_its_batch(
 
     async def scenario() -> list:
         first = asyncio.ensure_future(engine.run(entry, vol, DetectParams(seed=0), None))
-        await asyncio.sleep(0.2)  # the worker now blocks on request 0
+        await _worker_busy(model)  # the worker now blocks on request 0
         rest = [asyncio.ensure_future(engine.run(entry, vol, DetectParams(seed=s), None,
                                                  request_id=f"req-{s}"))
                 for s in (1, 13, 2)]
-        await asyncio.sleep(0.2)
+        await _until(lambda: engine.pending == 4, "1 running + 3 queued requests")
         model.gate.set()
         return await asyncio.gather(first, *rest, return_exceptions=True)
 
