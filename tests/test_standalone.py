@@ -18,7 +18,8 @@ CODE_FOLDERS = ("vgiga", "client", "service", "sim_harness", "proto", "benchmark
                 "tests")
 # Spelled in pieces, so that this file does not match itself.
 OUTSIDE_DOCUMENTS = ("facts " + "\u00a7", "../" + "shared", "DESIGN" + ".md")
-ISSUE = re.compile(r"\bissues? +#?\d+\b|(?<![\w&/#])#\d+\b", re.IGNORECASE)
+# "#12" as an issue reference, not a quoted colour ("#999") or an anchor ("&#12", "/#12")
+ISSUE = re.compile(r"\bissues? +#?\d+\b|(?<![\w&/#\"'])#\d+\b", re.IGNORECASE)
 # 7 to 40 hex digits with at least one letter and one digit: a (short) commit hash
 COMMIT = re.compile(r"\b(?=[0-9a-f]*[a-f])(?=[0-9a-f]*\d)[0-9a-f]{7,40}\b")
 TEXT_SUFFIXES = {".py", ".sh", ".proto", ".md", ".toml", ".txt", ".js", ".mjs", ".cfg",

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from vgiga_client import Client, errors
+from vgiga_client import Client, ModelList, errors
 from vgiga_sim.evaluate.settings import (
     EvaluationError,
     ModelRef,
@@ -58,11 +58,21 @@ FATAL = errors.VgigaError
 
 
 
+def _models_when_ready(client: Client) -> ModelList:
+    """The server's model listing once it is ready: a server that has just started opens
+    its ports at once and loads its models in the background, and its listing is not
+    complete before then (a not-ready server is one worth waiting for)."""
+    if not client.ready():
+        raise errors.Unavailable("the server is not ready yet (loading its models)",
+                                 code="unavailable")
+    return client.models()
+
+
 def resolve_models(cfg: RunSettings) -> list[ModelRef]:
     """Check the requested models against the server (waiting for it to come up) and
     name the default model when none was given."""
     with Client(cfg.server, transport=cfg.transport, timeout=cfg.request_timeout_s) as client:
-        listing = retry_call(lambda: client.models(), initial_s=cfg.retry_initial_s,
+        listing = retry_call(lambda: _models_when_ready(client), initial_s=cfg.retry_initial_s,
                              max_s=cfg.retry_max_s, budget_s=cfg.retry_budget_s,
                              retryable=RETRYABLE, on_retry=say_retry)
     available = {m.name: m for m in listing.models}
@@ -72,7 +82,9 @@ def resolve_models(cfg: RunSettings) -> list[ModelRef]:
         name, version = parse_model_spec(spec)
         if name not in available:
             raise EvaluationError(f"the server has no model {name!r}; it serves: "
-                                  f"{', '.join(sorted(available)) or 'nothing'}")
+                                  f"{', '.join(sorted(available)) or 'nothing'} (a server "
+                                  "that has just started may still be loading a model other "
+                                  "than its default: see its /models)")
         versions = [v.version for v in available[name].versions]
         if version is not None and version not in versions:
             raise EvaluationError(f"model {name!r} has no version {version}; the server has "
