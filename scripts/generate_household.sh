@@ -11,9 +11,19 @@ root=${1:?usage: generate_household.sh DATA_ROOT [CHUNKS]}
 chunks=${2:-100}
 step=${STEP:-6000}
 vgiga=${VGIGA:-vgiga}
+# grasp points a dataset was last asked for (a stopped chunk's size): a restart goes on
+# from there, since --resume may grow a dataset but not shrink it
+asked() {
+  python3 - "$1/manifest.json" <<'PY' 2>/dev/null || echo 0
+import json, sys
+m = json.load(open(sys.argv[1]))
+print(m["scenes_requested"] * m["grasps_per_scene"])
+PY
+}
 for i in $(seq 1 "$chunks"); do
   for kind in pile packed; do
     if [ "$kind" = pile ]; then seed=260; else seed=261; fi
+    [ $((step * i)) -lt "$(asked "$root/household-$kind")" ] && continue
     "$vgiga" generate --scene "$kind" --objects household/train --grasps $((step * i)) \
       --seed "$seed" --workers "${WORKERS:-1}" --resume --quiet --out "$root/household-$kind"
   done
