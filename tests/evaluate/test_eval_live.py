@@ -156,6 +156,13 @@ def test_split_selection_reserves_seeds() -> None:
         split_selection("train", None, None)
 
 
+def recorded(config: dict) -> dict:
+    """config.json as a run writes it: the object set by the name it resolves to."""
+    cfg = evaluate.EvalConfig.from_dict(config)
+    cfg.object_set = evaluate.check_scenes(cfg)
+    return cfg.to_dict()
+
+
 def test_unknown_model_and_changed_protocol_are_refused(live_server, tmp_path):
     with pytest.raises(evaluate.EvaluationError, match="no model 'nope'; it serves: giga, vgiga"):
         evaluate.run_evaluation(eval_config(live_server.url, tmp_path / "a", models=["nope"]))
@@ -163,8 +170,7 @@ def test_unknown_model_and_changed_protocol_are_refused(live_server, tmp_path):
         evaluate.run_evaluation(eval_config(live_server.url, tmp_path / "a", models=["giga:7"]))
     out = tmp_path / "b"
     (out).mkdir()
-    (out / "config.json").write_text(json.dumps(
-        evaluate.EvalConfig.from_dict(eval_config(live_server.url, out)).to_dict()))
+    (out / "config.json").write_text(json.dumps(recorded(eval_config(live_server.url, out))))
     with pytest.raises(evaluate.EvaluationError, match="noise: was 'dex', now 'none'"):
         evaluate.run_evaluation(eval_config(live_server.url, out, noise="none"))
     with pytest.raises(evaluate.EvaluationError, match="unknown object set 'nope'"):
@@ -180,8 +186,8 @@ def test_unknown_model_and_changed_protocol_are_refused(live_server, tmp_path):
     for change, says in (({"seeds": [1]}, "seeds [0]"), ({"models": ["giga"]}, "models")):
         with pytest.raises(evaluate.EvaluationError, match=re.escape(f"leaves out {says}")):
             evaluate.run_evaluation(eval_config(live_server.url, out, **change))
-    (out / "config.json").write_text(json.dumps(evaluate.EvalConfig.from_dict(
-        eval_config(live_server.url, out, rounds=3)).to_dict()))
+    (out / "config.json").write_text(json.dumps(recorded(
+        eval_config(live_server.url, out, rounds=3))))
     with pytest.raises(evaluate.EvaluationError, match=re.escape("leaves out rounds 1..2")):
         evaluate.run_evaluation(eval_config(live_server.url, out))
 

@@ -125,3 +125,27 @@ def test_retry_backs_off_exponentially_within_its_budget():
                             retryable=evaluate.RETRYABLE, sleep=waits.append)
     assert waits == []  # a bad request is not retried
 
+
+
+@pytest.mark.quick
+def test_a_run_recorded_before_object_sets_had_names_resumes_only_on_blocks(tmp_path):
+    """config.json of a run made when the default was the procedural test set holds
+    object_set null: resuming it on today's default (household) is a changed protocol,
+    with --objects blocks it goes on; new runs record the set by its resolved name."""
+    from vgiga_sim.evaluate.records import check_resume
+    from vgiga_sim.evaluate.settings import check_scenes
+
+    def cfg(**overrides):
+        c = evaluate.EvalConfig.from_dict(eval_config("http://127.0.0.1:9", tmp_path,
+                                                      scene="pile", **overrides))
+        c.object_set = check_scenes(c)  # as run_evaluation records it
+        return c
+
+    legacy = cfg(object_set="blocks").to_dict()
+    legacy["object_set"] = None
+    (tmp_path / "config.json").write_text(json.dumps(legacy))
+    household = cfg()
+    assert household.object_set == "household/pile/test"
+    with pytest.raises(evaluate.EvaluationError, match="object_set: was 'pile/test'"):
+        check_resume(household, tmp_path)
+    check_resume(cfg(object_set="blocks"), tmp_path)  # the same protocol: no error

@@ -17,6 +17,7 @@ from vgiga_sim.evaluate.settings import (
     ModelRef,
 )
 from vgiga_sim.files import atomic_write
+from vgiga_sim.scenes import get_scene_kind
 
 
 def append_lines(path: Path, lines: list[str]) -> None:
@@ -71,6 +72,10 @@ def check_resume(cfg: EvalConfig, out: Path) -> None:
     if not path.exists():
         return
     old = json.loads(path.read_text())
+    if old.get("object_set") is None and "scene" in old:
+        # written before runs recorded their object set by name, when the kind's default
+        # test set was the procedural one ("blocks")
+        old["object_set"] = get_scene_kind(old["scene"]).object_set("blocks")
     changed = [f"{k}: was {old.get(k, PROTOCOL_BEFORE.get(k))!r}, now {getattr(cfg, k)!r}"
                for k in PROTOCOL_KEYS if old.get(k, PROTOCOL_BEFORE.get(k)) != getattr(cfg, k)]
     if changed:

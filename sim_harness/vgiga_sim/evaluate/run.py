@@ -57,8 +57,10 @@ def run_evaluation(config: EvalConfig | dict[str, Any], merge: Sequence[Path] = 
     cfg = config if isinstance(config, EvalConfig) else EvalConfig.from_dict(config)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
+    # Recorded by the name it resolves to, so that a rerun compares object sets, not
+    # defaults (the default changed from the procedural sets to the household ones).
+    cfg.object_set = check_scenes(cfg)
     check_resume(cfg, out)
-    check_scenes(cfg)
     models = resolve_models(cfg)
     check_options(cfg, models, [cfg.detect_options()])
     atomic_write(out / "config.json", json.dumps(cfg.to_dict(), indent=2))
