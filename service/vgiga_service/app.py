@@ -159,7 +159,9 @@ class Service:
         is 422 naming the field), run it on the version it names (or the default,
         latest), and return the outcome for the transport to encode."""
         with fields_checked():
-            req = decode()
+            # off the event loop: a depth request's decoding and fusion take tens of ms,
+            # which would hold up every other request and health check meanwhile
+            req = await asyncio.to_thread(decode)
         parse_ms = (time.perf_counter() - call.t_start) * 1000.0
         if self.draining:
             raise ServiceError(ErrorKind.UNAVAILABLE, "the server is shutting down; retry on "
