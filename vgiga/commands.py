@@ -47,6 +47,9 @@ def register(add: Callable[..., argparse.ArgumentParser]) -> None:
     p.add_argument("--grasps-per-item", type=int, default=None,
                    help="grasp points of one scene per item, sharing one encoder pass "
                         "(default 1, as GIGA)")
+    p.add_argument("--occ-points", type=int, default=None,
+                   help="occupancy points per item, drawn from the scene's stored ones "
+                        "(default 2048, as GIGA)")
     p.add_argument("--max-steps-per-epoch", type=int, default=None,
                    help="cap on optimiser steps per epoch (smoke runs)")
     p.add_argument("--init", default=None, metavar="MODEL_DIR",

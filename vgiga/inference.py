@@ -231,6 +231,92 @@ def gather_features(planes: torch.Tensor, b: int, index: torch.Tensor) -> torch.
     return table.index_select(0, rows.reshape(-1)).view(index.shape[0], n_planes * c)
 
 
+# coarse-to-fine occupancy for the mesh: the first level's stride (voxels), and how far from
+# the level (logit 0) a value must be, with every neighbour at its level on its side, to
+# leave the voxels between it and them unevaluated
+MESH_STRIDE = 4
+MESH_MARGIN = 1.0
+
+
+def occupancy_grid(model: GraspModel, planes: torch.Tensor, exact: bool = False
+                   ) -> np.ndarray:
+    """Occupancy logits (R, R, R) at the voxel centres of one scene's planes (3, C, R, R),
+    coarse to fine: the centres of every MESH_STRIDE-th voxel first; at each finer level
+    (half the stride), exactly, the centres near a value of the level above within
+    MESH_MARGIN of the level (logit 0) or near a sign change (both within the 3^3
+    neighbourhood there);
+    at the voxels, also every voxel next to an evaluated one of the other sign, until none
+    is left. The others take the value above them, of the same sign as every value around
+    it. Both ends of every edge of the grid that crosses the level are then exact, so
+    marching cubes gives the mesh of the full evaluation, except where a structure too
+    thin for the coarse levels falls between their centres with a field far from the
+    level (`benchmarks/bench_mesh.py` counts such voxels). `exact` evaluates every voxel
+    (the reference)."""
+    dec = model.occ_decoder
+    with torch.inference_mode():
+        tables = dec.cell_tables(planes)
+
+        def at(index: np.ndarray) -> np.ndarray:
+            return dec.centre_logits(tables, torch.from_numpy(index), R)[:, 0].numpy()
+
+        if exact:
+            return at(_ALL_CENTRES).reshape(R, R, R)
+        stride = MESH_STRIDE
+        n = R // stride
+        field = at(np.argwhere(np.ones((n, n, n), bool)) * stride).reshape(n, n, n)
+        known = np.ones((n, n, n), bool)
+        up = np.ones((2, 2, 2), np.float32)
+        while stride > 1:
+            unsure = (ndimage.binary_dilation(np.abs(field) < MESH_MARGIN, _CUBE)
+                      | ((ndimage.maximum_filter(field, 3, mode="nearest") > 0)
+                         & (ndimage.minimum_filter(field, 3, mode="nearest") < 0)))
+            stride //= 2
+            field = np.kron(field, up)
+            was = known
+            known = np.zeros(field.shape, bool)
+            known[::2, ::2, ::2] = was
+            todo = np.kron(unsure, up).astype(bool) & ~known
+            field[todo] = at(np.argwhere(todo) * stride)
+            known |= todo
+        while True:  # the voxels: grow across sign changes at the edge of the evaluated
+            pos = field > 0
+            grow = np.zeros_like(known)
+            for axis in range(3):
+                a = [slice(None)] * 3
+                b = [slice(None)] * 3
+                a[axis], b[axis] = slice(0, -1), slice(1, None)
+                a, b = tuple(a), tuple(b)
+                cross = pos[a] != pos[b]
+                grow[a] |= cross & known[b]
+                grow[b] |= cross & known[a]
+            todo = grow & ~known
+            if not todo.any():
+                return field
+            field[todo] = at(np.argwhere(todo))
+            known |= todo
+
+
+def crossing_error(field: np.ndarray, exact: np.ndarray) -> float:
+    """Largest |field - exact| at either end of a grid edge whose ends' signs differ in
+    `exact` (0 when `occupancy_grid` is exact where marching cubes reads it)."""
+    worst = 0.0
+    pos = exact > 0
+    for axis in range(3):
+        a = [slice(None)] * 3
+        b = [slice(None)] * 3
+        a[axis], b[axis] = slice(0, -1), slice(1, None)
+        cross = pos[tuple(a)] != pos[tuple(b)]
+        for s in (a, b):
+            d = np.abs(field[tuple(s)] - exact[tuple(s)])[cross]
+            if d.size:
+                worst = max(worst, float(d.max()))
+    return worst
+
+
+_CUBE = np.ones((3, 3, 3), bool)
+_ALL_CENTRES = np.stack(np.meshgrid(*[np.arange(R)] * 3, indexing="ij"), -1).reshape(-1, 3)
+
+
 def _smooth(score: np.ndarray, mask: np.ndarray, sigma: float) -> np.ndarray:
     if sigma <= 0:
         return score
@@ -550,9 +636,7 @@ class Detector:
         centres, in the caller's frame. None when the field has no surface."""
         from skimage import measure
 
-        index = np.stack(np.meshgrid(*[np.arange(R)] * 3, indexing="ij"), -1).reshape(-1, 3)
-        points = torch.from_numpy(centre_points(index)).unsqueeze(0)
-        logits = self.model.occupancy_logits(planes, points).reshape(R, R, R).numpy()
+        logits = occupancy_grid(self.model, planes[:, 0])
         if not (logits.min() < 0.0 < logits.max()):
             return None
         verts, faces, _, _ = measure.marching_cubes(logits, level=0.0)

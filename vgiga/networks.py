@@ -180,6 +180,35 @@ class LocalDecoder(nn.Module):
             h = block(h + fc_c(c))
         return self.fc_out(F.relu(h))
 
+    def cell_tables(self, planes: torch.Tensor) -> torch.Tensor:
+        """Every block's Linear(c) split over the planes of one scene's planes (3, C, R, R):
+        (3, R^2, K * H), row i_a * R + i_b of plane p holding that cell's share (bias not
+        included). At a voxel centre, which lands on one cell of each plane, Linear_i(c)
+        is the sum of its three rows plus the bias: three small matmuls per scene instead
+        of one (N, 3C) x (3C, K * H) per query (`centre_logits`)."""
+        n_planes, c_dim, r, _ = planes.shape
+        w = torch.cat([fc.weight for fc in self.fc_c], dim=0)  # (K * H, 3C)
+        cells = planes.permute(0, 2, 3, 1).reshape(n_planes, r * r, c_dim)
+        return torch.stack([cells[p] @ w[:, p * c_dim:(p + 1) * c_dim].t()
+                            for p in range(n_planes)])
+
+    def centre_logits(self, tables: torch.Tensor, index: torch.Tensor, r: int) -> torch.Tensor:
+        """The decoder without a latent input at voxel centres `index` (N, 3) of an R^3
+        grid, from `cell_tables` -> (N, out_dim): the same maths as `forward` at the
+        centres' normalised coordinates and plane features."""
+        if self.fc_z is not None:
+            raise ValueError("centre_logits evaluates a decoder without a latent input")
+        hidden = self.fc_p.out_features
+        k = len(self.fc_c)
+        proj = torch.cat([fc.bias for fc in self.fc_c]).expand(index.shape[0], k * hidden)
+        for p, (_, (a, b)) in enumerate(PLANES):
+            proj = proj + tables[p].index_select(0, index[:, a] * r + index[:, b])
+        h = self.fc_p((index.to(tables.dtype) + 0.5) / r - 0.5)
+        proj = proj.view(-1, k, hidden)
+        for i, block in enumerate(self.blocks):
+            h = block(h + proj[:, i])
+        return self.fc_out(F.relu(h))
+
     def project(self, p: torch.Tensor, c: torch.Tensor,
                 z_mean: torch.Tensor | None = None) -> torch.Tensor:
         """Latent-independent terms (n_blocks - z_block + 1, N, hidden) for

@@ -22,6 +22,7 @@ def resume_config(args: Any, saved: TrainConfig) -> TrainConfig:
              "val_fraction": args.val_fraction, "selection": args.selection,
              "max_steps_per_epoch": args.max_steps_per_epoch,
              "grasps_per_item": args.grasps_per_item,
+             "occ_points": getattr(args, "occ_points", None),
              "teacher": getattr(args, "teacher", None),
              "teacher_weight": getattr(args, "teacher_weight", None),
              "init_encoder": getattr(args, "init_encoder", None)}
@@ -92,6 +93,7 @@ def build_train_config(args: Any) -> TrainConfig:
               "selection": args.selection, "device": args.device,
               "max_steps_per_epoch": args.max_steps_per_epoch,
               "grasps_per_item": args.grasps_per_item, "init": init,
+              "occ_points": getattr(args, "occ_points", None),
               "teacher": getattr(args, "teacher", None),
               "teacher_weight": getattr(args, "teacher_weight", None),
               "init_encoder": getattr(args, "init_encoder", None)}

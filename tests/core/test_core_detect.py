@@ -451,3 +451,55 @@ def test_a_failed_detect_leaves_the_noise_lane_and_buffer_clean(versions, monkey
         det.detect(vol, dataclasses.replace(p, seed=99))
     monkeypatch.setattr(m.model, "encode", real)
     assert _key(det.detect(vol, p)) == expected
+
+
+SHIPPED = Path(__file__).resolve().parents[2] / "models"
+EXAMPLES = Path(__file__).resolve().parents[2] / "client" / "examples"
+
+
+@pytest.mark.quick
+@pytest.mark.parametrize("model", ["giga/4", "vgiga-cvae/5"])
+@pytest.mark.parametrize("scene", ["tsdf_pile_seed0.npy", "tsdf_packed_seed0.npy"])
+def test_occupancy_grid_is_the_full_evaluation(model, scene):
+    """The mesh's coarse-to-fine occupancy: the full grid through the per-cell tables is
+    the decoder's own forward at every voxel centre, and the coarse-to-fine grid has the
+    same sign everywhere and the exact value at both ends of every edge that crosses the
+    level, so marching cubes gives the same mesh; it evaluates under half the voxels."""
+    from skimage import measure
+
+    version = load_model_version(SHIPPED / model)
+    tsdf = np.load(EXAMPLES / scene).astype(np.float32)
+    r = inference.R
+    with torch.inference_mode():
+        planes = version.model.encode(torch.from_numpy(tsdf)[None])
+        points = torch.from_numpy(inference.centre_points(inference._ALL_CENTRES))[None]
+        reference = version.model.occupancy_logits(planes, points).reshape(r, r, r).numpy()
+    exact = inference.occupancy_grid(version.model, planes[:, 0], exact=True)
+    np.testing.assert_allclose(exact, reference, atol=1e-4)
+    calls = []
+    dec = version.model.occ_decoder
+    real = dec.centre_logits
+    dec.centre_logits = lambda t, i, n: calls.append(len(i)) or real(t, i, n)
+    fast = inference.occupancy_grid(version.model, planes[:, 0])
+    assert sum(calls) < r ** 3 / 2
+    assert ((fast > 0) == (exact > 0)).all()
+    assert inference.crossing_error(fast, exact) == 0.0
+    pos = exact > 0
+    if model == "vgiga-cvae/5" and "packed" in scene:
+        assert pos.sum() > 100  # a surface to compare
+    if not pos.any():
+        return  # no surface (the shipped heads call the example pile free): no mesh
+    v_fast, f_fast, _, _ = measure.marching_cubes(fast, level=0.0)
+    v_exact, f_exact, _, _ = measure.marching_cubes(exact, level=0.0)
+    np.testing.assert_array_equal(f_fast, f_exact)
+    np.testing.assert_allclose(v_fast, v_exact, atol=1e-5)
+
+
+def test_occupancy_grid_refuses_a_latent_decoder(versions):
+    dec = versions["vgiga"].model.occ_decoder
+    assert dec.fc_z is None  # the occupancy decoder never takes z
+    from vgiga.networks import LocalDecoder
+
+    with pytest.raises(ValueError, match="latent"):
+        LocalDecoder(96, 32, 2, 1, z_dim=4).centre_logits(torch.zeros(3, 1600, 64),
+                                                          torch.zeros(1, 3, dtype=torch.long), 40)
