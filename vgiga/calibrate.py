@@ -169,10 +169,13 @@ def _check_training_data(src: Path, card: dict, dataset: Path) -> None:
 def calibrate(src: Path, dataset: Path, out: Path, selection: str | None = None,
               val_fraction: float | None = None, seed: int | None = None,
               num_samples: int = DEFAULT_SAMPLES, temperature: float = DEFAULT_TEMPERATURE,
-              progress: bool = True) -> dict[str, Any]:
+              progress: bool = True, occupancy_datasets: list[Path] | None = None
+              ) -> dict[str, Any]:
     """Fit the calibration of model version `src` on `dataset` (its training data: the
     split is the run's, from the model card) and write the calibrated version to `out`.
-    Returns the card's `quality_calibration` entry."""
+    With `occupancy_datasets` (fresh scenes: validation objects and seeds), also the mesh
+    level of the best occupancy IoU on their samples (`vgiga.occupancy.fit_mesh_level`),
+    in the card as `mesh_level`. Returns the card's `quality_calibration` entry."""
     from vgiga.checkpoint import (
         CheckpointConfig,
         CheckpointError,
@@ -225,9 +228,20 @@ def calibrate(src: Path, dataset: Path, out: Path, selection: str | None = None,
     }
     inference = dataclasses.replace(loaded.checkpoint_config.inference,
                                     quality_logit_scale=a, quality_logit_bias=b)
-    inference.validate()
     card = {k: v for k, v in loaded.card.items() if k not in ("name", "version", "sha256")}
     card["quality_calibration"] = entry
+    if occupancy_datasets:
+        from vgiga.occupancy import fit_mesh_level
+
+        level = fit_mesh_level(src, [Path(d) for d in occupancy_datasets])
+        inference = dataclasses.replace(inference, mesh_logit_level=level["logit"])
+        card["mesh_level"] = {"method": "occupancy logit of the best IoU on the samples of "
+                                        "fresh validation scenes", **level}
+        if progress:
+            print(f"calibrate: mesh level logit {level['logit']:.3f} (probability "
+                  f"{level['probability']:.3f}), occupancy IoU {level['before']['iou']:.3f}"
+                  f" -> {level['after']['iou']:.3f}", flush=True)
+    inference.validate()
     written = export_model(loaded.model, CheckpointConfig(loaded.checkpoint_config.model,
                                                           inference), out, card)
     load_model_version(written).verify()
@@ -243,7 +257,8 @@ def calibrate_command(args: Any) -> int:
     try:
         entry = calibrate(Path(args.model_dir), Path(args.dataset), Path(args.out),
                           args.selection, args.val_fraction, args.seed, args.num_samples,
-                          args.temperature)
+                          args.temperature,
+                          occupancy_datasets=getattr(args, "occupancy_dataset", None))
     except (ConfigError, CheckpointError, DatasetError, FileExistsError,
             FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)

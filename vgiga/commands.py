@@ -112,3 +112,7 @@ def register(add: Callable[..., argparse.ArgumentParser]) -> None:
                    help="latent samples per centre, as detect's default (10)")
     c.add_argument("--temperature", type=float, default=1.0,
                    help="latent temperature, as detect's default (1)")
+    c.add_argument("--occupancy-dataset", action="append", default=None, metavar="DIR",
+                   help="fresh scenes (validation objects and seeds; repeatable): also fit "
+                        "the mesh level, the occupancy logit of the best IoU on their "
+                        "samples")

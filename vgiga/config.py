@@ -151,6 +151,8 @@ INFERENCE_RANGES: dict[str, tuple[float, float]] = {
     # a calibration keeps the ranking (scale > 0)
     "quality_logit_scale": (1e-3, 100.0),
     "quality_logit_bias": (-100.0, 100.0),
+    # probability 4.5e-5 to 0.99995: beyond it the mesh is the workspace or nothing
+    "mesh_logit_level": (-10.0, 10.0),
 }
 
 
@@ -354,6 +356,9 @@ class InferenceConfig:
     # post-processing, so min_quality means the same for every model; 1, 0 = identity
     quality_logit_scale: float = 1.0
     quality_logit_bias: float = 0.0
+    # the occupancy logit `include_mesh` meshes (0 = probability 0.5); `vgiga calibrate
+    # --occupancy-dataset` sets the level of the best IoU on fresh validation scenes
+    mesh_logit_level: float = 0.0
 
     def validate(self) -> None:
         check_ranges(self, INFERENCE_RANGES)

@@ -238,14 +238,14 @@ MESH_STRIDE = 4
 MESH_MARGIN = 1.0
 
 
-def occupancy_grid(model: GraspModel, planes: torch.Tensor, exact: bool = False
-                   ) -> np.ndarray:
-    """Occupancy logits (R, R, R) at the voxel centres of one scene's planes (3, C, R, R),
-    coarse to fine: the centres of every MESH_STRIDE-th voxel first; at each finer level
-    (half the stride), exactly, the centres near a value of the level above within
-    MESH_MARGIN of the level (logit 0) or near a sign change (both within the 3^3
-    neighbourhood there);
-    at the voxels, also every voxel next to an evaluated one of the other sign, until none
+def occupancy_grid(model: GraspModel, planes: torch.Tensor, exact: bool = False,
+                   level: float = 0.0) -> np.ndarray:
+    """Occupancy logits minus `level` (R, R, R) at the voxel centres of one scene's planes
+    (3, C, R, R), whose zero crossing is the mesh, computed coarse to fine: the centres
+    of every MESH_STRIDE-th voxel first; at each finer level (half the stride), exactly,
+    the centres near a value of the level above within MESH_MARGIN of zero or near a
+    sign change (both within the 3^3 neighbourhood there); at the voxels, also every
+    voxel next to an evaluated one of the other sign, until none
     is left. The others take the value above them, of the same sign as every value around
     it. Both ends of every edge of the grid that crosses the level are then exact, so
     marching cubes gives the mesh of the full evaluation, except where a structure too
@@ -257,7 +257,7 @@ def occupancy_grid(model: GraspModel, planes: torch.Tensor, exact: bool = False
         tables = dec.cell_tables(planes)
 
         def at(index: np.ndarray) -> np.ndarray:
-            return dec.centre_logits(tables, torch.from_numpy(index), R)[:, 0].numpy()
+            return dec.centre_logits(tables, torch.from_numpy(index), R)[:, 0].numpy() - level
 
         if exact:
             return at(_ALL_CENTRES).reshape(R, R, R)
@@ -632,11 +632,12 @@ class Detector:
         return calibrated(out, self.cfg)
 
     def mesh(self, planes: torch.Tensor, vol: TsdfVolume) -> Mesh | None:
-        """Marching cubes (level: occupancy 0.5) of the occupancy head at the voxel
-        centres, in the caller's frame. None when the field has no surface."""
+        """Marching cubes of the occupancy head at the voxel centres (level: the config's
+        `mesh_logit_level`, 0 = probability 0.5), in the caller's frame. None when the
+        field has no surface."""
         from skimage import measure
 
-        logits = occupancy_grid(self.model, planes[:, 0])
+        logits = occupancy_grid(self.model, planes[:, 0], level=self.cfg.mesh_logit_level)
         if not (logits.min() < 0.0 < logits.max()):
             return None
         verts, faces, _, _ = measure.marching_cubes(logits, level=0.0)

@@ -119,3 +119,40 @@ def test_calibrate_writes_a_calibrated_version_with_the_same_weights(tiny_datase
         err = capsys.readouterr().err
         assert "REPO/NAME/VERSION" in err and says in err, err
         assert "calibrate:" not in err  # refused before the fit printed anything
+
+
+def test_calibrate_fits_the_mesh_level_on_fresh_scenes(tiny_dataset, tmp_path, capsys):
+    """--occupancy-dataset: the mesh level is the logit of the best IoU on the fresh
+    scenes' samples, written to the config (detect meshes there) and the card."""
+    from vgiga.occupancy import model_logits, occupancy_metrics
+
+    run = tmp_path / "run"
+    assert main(["train", "--dataset", str(tiny_dataset), "--model", "giga", "--out",
+                 str(run), "--epochs", "1", "--batch-size", "4", *SMALL]) == 0
+    fresh = write_dataset(tmp_path / "fresh", scenes=3, seed=5, grasps_per_scene=8,
+                          occ_points=2000)
+    out = tmp_path / "models" / "g" / "1"
+    assert main(["calibrate", str(run / "best"), "--dataset", str(tiny_dataset), "--out",
+                 str(out), "--occupancy-dataset", str(fresh)]) == 0, capsys.readouterr().err
+    v = load_model_version(out)
+    entry = v.card["mesh_level"]
+    level = v.checkpoint_config.inference.mesh_logit_level
+    assert level == entry["logit"] != 0.0
+    assert entry["fit_on"] == [{"dataset": "fresh", "scenes": 3}]
+    from vgiga.dataset import read_dataset
+
+    a = read_dataset(fresh)
+    lg = model_logits(out, a.tsdf, a.occ_points)
+    labels = np.concatenate(a.occ_labels)
+    best = occupancy_metrics(lg, labels)
+    assert entry["after"]["iou"] == pytest.approx(best["best_iou"])
+    assert entry["after"]["iou"] >= entry["before"]["iou"]
+    # detect meshes at the fitted level: the same surface as the field minus the level
+    res = v.detector.detect(TsdfVolume(a.tsdf[0].astype(np.float32)),
+                            DetectParams(include_mesh=True, min_quality=0.0))
+    with torch.inference_mode():
+        planes = v.model.encode(torch.from_numpy(a.tsdf[0].astype(np.float32))[None])
+    from vgiga.inference import occupancy_grid
+
+    field = occupancy_grid(v.model, planes[:, 0], exact=True, level=level)
+    assert (res.mesh is None) == (not (field.min() < 0 < field.max()))
