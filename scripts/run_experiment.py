@@ -19,7 +19,9 @@ them). The layout of one run, RUN = the file's stem:
 
 The keys (see experiments/README.md for the runs): top level `summary`, `model`, `set`
 (ModelConfig overrides, as `vgiga train --set`), `outputs` (where the outputs of the run
-were kept), `stage` (a list), `calibrate`, `ship`, `evaluate`, `diversity`. Paths may use
+were kept), `stage` (a list), `calibrate` (`dataset`: the training data, whose validation
+split fits the quality; `occupancy`: fresh validation datasets for the mesh level),
+`ship`, `evaluate`, `diversity`. Paths may use
 {models}, {runs} and {data}; a stage's `init` may name an earlier stage.
 """
 
@@ -49,10 +51,10 @@ STAGE_KEYS: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "seed": (int, 0), "batch_size": (int, 2), "grasps_per_item": (int, 32),
     "selection": (str, "balanced"), "augment": (bool, True), "init": (str, None),
     "init_encoder": (str, None), "freeze_encoder": (bool, False), "teacher": (str, None),
-    "threads": (int, None), "max_steps_per_epoch": (int, None),
+    "threads": (int, None), "max_steps_per_epoch": (int, None), "occ_points": (int, None),
 }
 REQUIRED = {"name", "dataset", "lr"}
-CALIBRATE_KEYS = {"dataset"}
+CALIBRATE_KEYS = {"dataset", "occupancy"}
 SHIP_KEYS = {"name", "version"}
 EVALUATE_KEYS = {"scenes", "objects", "rounds", "seeds", "compare", "min_quality", "workers"}
 DIVERSITY_KEYS = {"scenes", "objects", "compare", "min_quality", "temperatures", "test_scenes"}
@@ -145,6 +147,10 @@ def load(path: Path) -> dict[str, Any]:
         _check_keys(exp["calibrate"], CALIBRATE_KEYS, path, "calibrate")
         _check(isinstance(exp["calibrate"].get("dataset"), str), path,
                "calibrate: 'dataset' is required")
+        occ = exp["calibrate"].get("occupancy", [])
+        _check(isinstance(occ, list) and all(isinstance(d, str) for d in occ), path,
+               "calibrate: 'occupancy' must be a list of dataset names (fresh validation "
+               "scenes for the mesh level)")
     if "ship" in exp:
         _check_keys(exp["ship"], SHIP_KEYS, path, "ship")
         ship = exp["ship"]
@@ -165,6 +171,7 @@ def datasets(exp: dict[str, Any]) -> set[str]:
     out = {s["dataset"] for s in exp["stage"]}
     if "calibrate" in exp:
         out.add(exp["calibrate"]["dataset"])
+        out.update(exp["calibrate"].get("occupancy", []))
     return out
 
 
@@ -199,6 +206,8 @@ def plan(path: Path, exp: dict[str, Any], data: Path, runs: Path, models: Path,
             argv.append("--augment")
         if stage["max_steps_per_epoch"]:
             argv += ["--max-steps-per-epoch", str(stage["max_steps_per_epoch"])]
+        if stage["occ_points"]:
+            argv += ["--occ-points", str(stage["occ_points"])]
         init = stage["init"]
         if init:  # an earlier stage's best epoch, or a model version directory
             is_stage = init in {s["name"] for s in exp["stage"]}
@@ -226,9 +235,11 @@ def plan(path: Path, exp: dict[str, Any], data: Path, runs: Path, models: Path,
     target = repo / name / str(version)
     done = "the version exists" if target.exists() else ""
     if "calibrate" in exp:
+        occ = [a for d in exp["calibrate"].get("occupancy", [])
+               for a in ("--occupancy-dataset", str(data / d))]
         steps.append(Step("run", [*vg, "calibrate", str(last / "best"), "--dataset",
-                                  str(data / exp["calibrate"]["dataset"]), "--out", str(target)],
-                          skip=done))
+                                  str(data / exp["calibrate"]["dataset"]), "--out", str(target),
+                                  *occ], skip=done))
     else:
         steps.append(Step("run", [*vg, "export", str(last), "--repo", str(repo), "--name", name,
                                   "--version", str(version)], skip=done))

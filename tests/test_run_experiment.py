@@ -147,3 +147,22 @@ def test_a_tiny_declaration_trains_exports_and_a_rerun_continues(tmp_path: Path)
     assert again.returncode == 0, again.stderr[-2000:]
     assert "--resume" in again.stdout and "# skipped (the version exists)" in again.stdout
     assert load_model_version(models / "giga" / "3").digest == digest
+
+
+def test_the_household_runs_fit_the_mesh_level_and_train_alike(tmp_path: Path) -> None:
+    """The three hh1 declarations: one dataset, one budget, and the mesh level fitted on
+    the fresh validation scenes (`[calibrate] occupancy`)."""
+    runs, data = tmp_path / "runs", tmp_path / "data"
+    trains = []
+    for m in ("giga", "vgiga", "vgiga-cvae"):
+        cmd = [sys.executable, str(SCRIPT), str(ROOT / "experiments" / f"hh1-{m}.toml"),
+               "--dry-run", "--runs", str(runs), "--data", str(data), "--models", "models"]
+        res = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=ROOT)
+        assert res.returncode == 0, res.stderr
+        lines = [line for line in res.stdout.splitlines() if not line.startswith("# ")]
+        train, _copy, calibrate = lines
+        assert calibrate.endswith(f"--occupancy-dataset {data}/household-pile-val "
+                                  f"--occupancy-dataset {data}/household-packed-val")
+        trains.append(train.split(" --set")[0].replace(f"--model {m} ", "--model M ")
+                      .replace(f"/hh1-{m}/", "/hh1-M/"))
+    assert len(set(trains)) == 1, trains
