@@ -11,7 +11,11 @@ scale, the cross-entropy of the best constant predictor (the occupied fraction) 
 ROC AUC of the logit, and the best IoU over all thresholds with the probability that
 gives it. A head that ranks well but is biased towards "free" has a high AUC and a good
 best IoU at a low probability, yet recall near 0 at 0.5 (the level `include_mesh` uses).
-Use a dataset the models were not trained on (e.g. a fresh `vgiga generate --seed N`).
+Last, "at level": precision, recall and IoU of "logit > the version's mesh level"
+(`inference.mesh_logit_level` in its config.json, 0 unless `vgiga calibrate
+--occupancy-dataset` fitted one): the shipped level, what `include_mesh` meshes.
+Use a dataset the models were not trained on (e.g. a fresh `vgiga generate --seed N`), and
+for a fitted level not the one it was fitted on.
 """
 
 from __future__ import annotations
@@ -46,14 +50,21 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{args.dataset.name}: {n} scenes, {labels.size} occupancy points, "
           f"{labels.mean():.3f} occupied")
     print(f"{'model':<28} {'acc':>6} {'prec':>6} {'recall':>6} {'IoU':>6} {'BCE':>6} "
-          f"{'const':>6} {'AUC':>6}  best IoU (at p)")
+          f"{'const':>6} {'AUC':>6}  best IoU (at p)  at level: p, prec, recall, IoU")
     for model_dir in args.model:
-        r = occupancy_metrics(model_logits(model_dir, a.tsdf[:n], a.occ_points[:n]), labels)
+        logits = model_logits(model_dir, a.tsdf[:n], a.occ_points[:n])
+        r = occupancy_metrics(logits, labels)
+        config = json.loads((model_dir / "config.json").read_text())
+        level = float(config.get("inference", {}).get("mesh_logit_level", 0.0))
+        at = occupancy_metrics(logits - level, labels)
+        r["at_level"] = {"logit": level, **{k: at[k] for k in ("precision", "recall", "iou")}}
         name = f"{model_dir.parent.name}/{model_dir.name}"
         report["models"][name] = r
         print(f"{name:<28} {r['accuracy']:6.3f} {r['precision']:6.3f} {r['recall']:6.3f} "
               f"{r['iou']:6.3f} {r['bce']:6.3f} {r['bce_constant']:6.3f} {r['auc']:6.3f}  "
-              f"{r['best_iou']:.3f} ({r['best_iou_probability']:.3f})")
+              f"{r['best_iou']:.3f} ({r['best_iou_probability']:.3f})  "
+              f"{1 / (1 + np.exp(-level)):.3f}, {at['precision']:.3f}, {at['recall']:.3f}, "
+              f"{at['iou']:.3f}")
     if args.json is not None:
         tmp = args.json.with_name(args.json.name + ".tmp")
         tmp.write_text(json.dumps(report, indent=1))

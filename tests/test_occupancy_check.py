@@ -45,3 +45,5 @@ def test_report_on_a_dataset(tmp_path) -> None:
     labels = np.concatenate(read_dataset(ds).occ_labels)
     assert report["scenes"] == 2 and r["points"] == labels.size == 1000
     assert math.isclose(r["occupied_fraction"], labels.mean())
+    # no fitted level: "at level" is the 0.5 figures
+    assert r["at_level"]["logit"] == 0.0 and r["at_level"]["iou"] == r["iou"]
