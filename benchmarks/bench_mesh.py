@@ -7,12 +7,15 @@ For each model, over the first --scenes scenes of DATASET (a `vgiga generate` fo
 fresh validation scenes: `--objects household/validation`):
 
 - the detect time with and without the mesh (default parameters, interleaved so that
-  background load hits both; p50 over scenes x repeats) and their ratio (target <= 1.5);
+  background load hits both; p50 over scenes x repeats) and their ratio, wall clock and
+  process CPU time (with --threads 1 the CPU time is the work, whatever the load; target
+  <= 1.5);
 - the coarse-to-fine occupancy grid the mesh is made of against the full evaluation at
   every voxel (`vgiga.inference.occupancy_grid(exact=True)`): voxels whose sign differs
   and the largest difference at the ends of the edges that cross the level (0: the mesh
   is the full evaluation's);
-- the mesh's faces, and the occupancy IoU of "probability > 0.5" at the voxel centres
+- the mesh's faces, and the occupancy IoU of "logit > the version's mesh level" at the
+  voxel centres
   against the scene's stored occupancy samples (each sample labelled by the voxel it
   falls in; `scripts/occupancy_check.py` scores the head at the samples themselves).
 
@@ -99,7 +102,9 @@ def main(argv: list[str] | None = None) -> int:
     for mi, model_dir in enumerate(models):
         version = load_model_version(model_dir)
         det = version.detector
+        level = version.checkpoint_config.inference.mesh_logit_level
         plain, meshed, faces = [], [], []
+        cpu: dict[bool, list[float]] = {False: [], True: []}
         sign_diff = 0
         cross = 0.0
         inter = union = 0
@@ -111,16 +116,17 @@ def main(argv: list[str] | None = None) -> int:
             for r in range(args.repeats):
                 order = (without, with_mesh) if r % 2 == 0 else (with_mesh, without)
                 for p in order:
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), time.process_time()
                     res = det.detect(vol, p)
                     (meshed if p.include_mesh else plain).append(time.perf_counter() - t0)
+                    cpu[p.include_mesh].append(time.process_time() - c0)
                     if p.include_mesh and r == 0:
                         faces.append(0 if res.mesh is None else len(res.mesh.faces))
                         mesh = res.mesh
             with torch.inference_mode():
                 planes = version.model.encode(torch.from_numpy(vol.values)[None])[:, 0]
-            fast = occupancy_grid(version.model, planes)
-            exact = occupancy_grid(version.model, planes, exact=True)
+            fast = occupancy_grid(version.model, planes, level=level)
+            exact = occupancy_grid(version.model, planes, exact=True, level=level)
             sign_diff += int(((fast > 0) != (exact > 0)).sum())
             cross = max(cross, crossing_error(fast, exact))
             i, u = voxel_iou(exact, a.occ_points[s].astype(np.float64), a.occ_labels[s],
@@ -129,14 +135,17 @@ def main(argv: list[str] | None = None) -> int:
             if mi == 0 and s == 0 and args.picture is not None:
                 draw(args.picture, mesh, a.occ_points[s][a.occ_labels[s]].astype(np.float64),
                      a.tsdf[s].astype(np.float32),
-                     f"{model_dir.parent.name}/{model_dir.name} include_mesh "
+                     f"{model_dir.parent.name}/{model_dir.name} mesh "
                      f"({0 if mesh is None else len(mesh.faces)} faces)")
         p0, p1 = statistics.median(plain) * 1e3, statistics.median(meshed) * 1e3
+        c0, c1 = (statistics.median(cpu[False]) * 1e3, statistics.median(cpu[True]) * 1e3)
         print(f"{model_dir.parent.name}/{model_dir.name}: detect p50 {p0:.1f} ms, with mesh "
-              f"{p1:.1f} ms, ratio {p1 / p0:.2f} (target <= 1.5); faces median "
+              f"{p1:.1f} ms, ratio {p1 / p0:.2f}; CPU time p50 {c0:.1f} / {c1:.1f} ms, ratio "
+              f"{c1 / c0:.2f} (target <= 1.5); mesh level p "
+              f"{1 / (1 + np.exp(-level)):.3f}; faces median "
               f"{statistics.median(faces):.0f}; coarse-to-fine vs full grid: "
               f"{sign_diff} voxel signs differ of {n * R ** 3}, crossing ends max |diff| "
-              f"{cross:.1e}; voxel IoU at 0.5 {inter / max(union, 1):.3f}")
+              f"{cross:.1e}; voxel IoU at the level {inter / max(union, 1):.3f}")
     if args.picture is not None:
         print(f"picture: {args.picture}")
     return 0
