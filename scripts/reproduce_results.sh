@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Rebuild what models/ ships, from nothing, and the numbers of docs/results.md:
-# datasets -> the four shipped versions (experiments/{giga-4,vgiga-4,vgiga-cvae-4,
-# vgiga-cvae-5}.toml, run by scripts/run_experiment.py) -> clutter-removal benchmark ->
-# grasp failures -> diversity -> occupancy head -> speed.
+# datasets -> the shipped versions (experiments/{giga-4,vgiga-4,vgiga-cvae-4,
+# vgiga-cvae-5,hh1-vgiga-cvae}.toml, run by scripts/run_experiment.py) -> clutter-removal
+# benchmark -> grasp failures -> diversity -> occupancy head -> household objects and any
+# view on the reserved test seeds -> speed.
 # DATA, RUNS and REPO (the rebuilt model repository, to compare with models/) default to
 # folders outside the repository; nothing tracked is changed. Every step is seeded, and
 # a rerun continues where an interrupted one stopped. Times are for 2-core CPU machines:
@@ -83,7 +84,54 @@ for d in occ11 occ11p; do
       --model "$REPO/vgiga-cvae/4"
 done
 
-# 5. Speed of the default against version 4, side by side for 16 minutes:
+# 5. Version 6 and the two runs beside it (household objects, side and random views) and
+#    the benchmark on the reserved test seeds: docs/results.md "Household objects and any
+#    view". hhgen KIND GRASPS SEED VIEW NAME [OBJECTS]: a household dataset.
+hhgen() {
+  local resume=()
+  [ -d "$DATA/$5" ] && resume=(--resume)
+  vgiga generate --scene "$1" --objects "${6:-household/train}" --grasps "$2" --seed "$3" \
+      --view "$4" --workers 2 --out "$DATA/$5" "${resume[@]}" \
+      $([ -n "${6:-}" ] && echo --grasps-per-scene 24)
+}
+hhgen pile 19080 260 side household-pile
+hhgen packed 18000 261 side household-packed
+hhgen pile 18000 262 random household-pile-random
+hhgen packed 18000 263 random household-packed-random
+for s in 270:pile-val 271:packed-val 272:pile-val2 273:packed-val2; do
+  hhgen "${s#*:}" 480 "${s%%:*}" side "household-${s#*:}" household/validation
+done
+if [ ! -d "$DATA/household1" ]; then
+  python scripts/merge_datasets.py --out "$DATA/household1" pile="$DATA/household-pile" \
+      packed="$DATA/household-packed" pile-random="$DATA/household-pile-random" \
+      packed-random="$DATA/household-packed-random"
+  vgiga balance "$DATA/household1"
+fi
+python scripts/run_experiment.py --data "$DATA" --runs "$RUNS" --models "$REPO" \
+    experiments/hh1-vgiga-cvae.toml experiments/hh1-giga.toml experiments/hh1-vgiga.toml
+vgiga serve --models "$REPO" --host 127.0.0.1 --http-port "$PORT" --grpc-port $((PORT + 1)) &
+SERVER=$!
+trap 'kill $SERVER' EXIT
+python -c "from vgiga_client import Client; Client('http://127.0.0.1:$PORT').wait_ready(300)"
+for view in side random; do
+  for kind in pile packed; do
+    vgiga evaluate --server "http://127.0.0.1:$PORT" --split test --scene "$kind" \
+        --view "$view" --rounds 4 --model vgiga-cvae:6 --model vgiga-cvae:5 --model giga:4 \
+        --workers 2 --out "$RUNS/test-household-$view-$kind"
+    vgiga evaluate --server "http://127.0.0.1:$PORT" --split test --objects blocks \
+        --scene "$kind" --view "$view" --rounds 4 --model vgiga-cvae:6 --model vgiga-cvae:5 \
+        --workers 2 --out "$RUNS/test-blocks-$view-$kind"
+  done
+done
+kill "$SERVER" && trap - EXIT
+for d in household-pile-val2 household-packed-val2; do
+  python scripts/occupancy_check.py "$DATA/$d" --model "$REPO/vgiga-cvae/6" \
+      --model "$REPO/vgiga-cvae/5" --model "$REPO/giga/4"
+  python benchmarks/bench_mesh.py "$DATA/$d" --model "$REPO/vgiga-cvae/6" \
+      --model "$REPO/vgiga-cvae/5" --scenes 10 --repeats 3 --threads 1
+done
+
+# 6. Speed of the default against version 4, side by side for 16 minutes:
 #    docs/model_core.md "Speed".
 python benchmarks/bench_detect_phases.py --model "$REPO/vgiga-cvae/5" \
     --model "$REPO/vgiga-cvae/4" --minutes 16 --every 120 --log "$RUNS/bench_phases.jsonl"

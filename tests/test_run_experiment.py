@@ -156,11 +156,14 @@ def test_the_household_runs_fit_the_mesh_level_and_train_alike(tmp_path: Path) -
     trains = []
     for m in ("giga", "vgiga", "vgiga-cvae"):
         cmd = [sys.executable, str(SCRIPT), str(ROOT / "experiments" / f"hh1-{m}.toml"),
-               "--dry-run", "--runs", str(runs), "--data", str(data), "--models", "models"]
+               "--dry-run", "--runs", str(runs), "--data", str(data), "--models",
+               str(tmp_path / "models")]
         res = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=ROOT)
         assert res.returncode == 0, res.stderr
         lines = [line for line in res.stdout.splitlines() if not line.startswith("# ")]
-        train, _copy, calibrate = lines
+        train, calibrate = lines[0], lines[-1]  # (a copy of the repository between)
+        if m == "vgiga-cvae":  # the shipped one calibrates into the repository
+            assert f"--out {tmp_path}/models/vgiga-cvae/6 " in calibrate
         assert calibrate.endswith(f"--occupancy-dataset {data}/household-pile-val "
                                   f"--occupancy-dataset {data}/household-packed-val")
         trains.append(train.split(" --set")[0].replace(f"--model {m} ", "--model M ")

@@ -159,6 +159,9 @@ def render_card_md(card: dict[str, Any]) -> str:
     if card.get("quality_calibration"):
         lines += ["## Quality calibration", "", "```json",
                   json.dumps(card["quality_calibration"], indent=2), "```", ""]
+    if card.get("mesh_level"):  # the occupancy level include_mesh meshes
+        lines += ["## Mesh level", "", "```json", json.dumps(card["mesh_level"], indent=2),
+                  "```", ""]
     if card.get("training_data"):
         lines += ["## Training data", "", "```json",
                   json.dumps(card["training_data"], indent=2), "```", ""]

@@ -139,6 +139,7 @@ def test_calibrate_fits_the_mesh_level_on_fresh_scenes(tiny_dataset, tmp_path, c
     level = v.checkpoint_config.inference.mesh_logit_level
     assert level == entry["logit"] != 0.0
     assert entry["fit_on"] == [{"dataset": "fresh", "scenes": 3}]
+    assert "## Mesh level" in (out / "model_card.md").read_text()
     from vgiga.dataset import read_dataset
 
     a = read_dataset(fresh)
