@@ -119,11 +119,23 @@ def test_detect_from_the_recorded_example_ranks_like_the_harness_tsdf(
         assert np.linalg.norm(pos - np.array(r.position)) < 1.5e-3
         assert abs(g.quality - r.quality) < 0.03
         assert _angle_deg(pose, Transform.from_pose(list(r.position), list(r.orientation))) < 5
-    # The default (stochastic) model: its best grasps come from the same grasp centres.
+    # The default (stochastic) model: its best grasps come from the same grasp centres,
+    # each centre's best with the same quality to within the PNG's millimetre rounding of
+    # the depth (which may reorder grasps of nearly equal quality, and so which samples of
+    # a centre make the cut)
     with Client(url, timeout=120) as c:
         ref = c.detect(_harness_grid(scene_depth["full"]), max_grasps=3, seed=0)
         got = c.detect_views([view], workspace, max_grasps=3, seed=0)
-    assert [g.center for g in got.grasps] == [g.center for g in ref.grasps]
+
+    def best_per_centre(res) -> dict[tuple[int, ...], float]:
+        best: dict[tuple[int, ...], float] = {}
+        for g in res.grasps:
+            best[tuple(g.center)] = max(best.get(tuple(g.center), 0.0), g.quality)
+        return best
+
+    b_got, b_ref = best_per_centre(got), best_per_centre(ref)
+    assert set(b_got) == set(b_ref)
+    assert all(abs(b_got[k] - b_ref[k]) < 0.03 for k in b_got), (b_got, b_ref)
 
 
 @pytest.mark.parametrize("name", sorted(FRAMES))
