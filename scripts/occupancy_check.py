@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from vgiga.checkpoint import load_model_version
 from vgiga.dataset import read_dataset
 from vgiga.occupancy import best_iou, model_logits, occupancy_metrics, roc_auc
 
@@ -52,10 +53,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'model':<28} {'acc':>6} {'prec':>6} {'recall':>6} {'IoU':>6} {'BCE':>6} "
           f"{'const':>6} {'AUC':>6}  best IoU (at p)  at level: p, prec, recall, IoU")
     for model_dir in args.model:
-        logits = model_logits(model_dir, a.tsdf[:n], a.occ_points[:n])
+        version = load_model_version(model_dir)
+        logits = model_logits(version.model, a.tsdf[:n], a.occ_points[:n])
         r = occupancy_metrics(logits, labels)
-        config = json.loads((model_dir / "config.json").read_text())
-        level = float(config.get("inference", {}).get("mesh_logit_level", 0.0))
+        level = version.checkpoint_config.inference.mesh_logit_level
         at = occupancy_metrics(logits - level, labels)
         r["at_level"] = {"logit": level, **{k: at[k] for k in ("precision", "recall", "iou")}}
         name = f"{model_dir.parent.name}/{model_dir.name}"

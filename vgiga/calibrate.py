@@ -233,7 +233,7 @@ def calibrate(src: Path, dataset: Path, out: Path, selection: str | None = None,
     if occupancy_datasets:
         from vgiga.occupancy import fit_mesh_level
 
-        level = fit_mesh_level(src, [Path(d) for d in occupancy_datasets])
+        level = fit_mesh_level(loaded.model, [Path(d) for d in occupancy_datasets])
         inference = dataclasses.replace(inference, mesh_logit_level=level["logit"])
         card["mesh_level"] = {"method": "occupancy logit of the best IoU on the samples of "
                                         "fresh validation scenes", **level}

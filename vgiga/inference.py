@@ -281,11 +281,7 @@ def occupancy_grid(model: GraspModel, planes: torch.Tensor, exact: bool = False,
         while True:  # the voxels: grow across sign changes at the edge of the evaluated
             pos = field > 0
             grow = np.zeros_like(known)
-            for axis in range(3):
-                a = [slice(None)] * 3
-                b = [slice(None)] * 3
-                a[axis], b[axis] = slice(0, -1), slice(1, None)
-                a, b = tuple(a), tuple(b)
+            for a, b in _EDGE_ENDS:
                 cross = pos[a] != pos[b]
                 grow[a] |= cross & known[b]
                 grow[b] |= cross & known[a]
@@ -301,18 +297,23 @@ def crossing_error(field: np.ndarray, exact: np.ndarray) -> float:
     `exact` (0 when `occupancy_grid` is exact where marching cubes reads it)."""
     worst = 0.0
     pos = exact > 0
-    for axis in range(3):
-        a = [slice(None)] * 3
-        b = [slice(None)] * 3
-        a[axis], b[axis] = slice(0, -1), slice(1, None)
-        cross = pos[tuple(a)] != pos[tuple(b)]
-        for s in (a, b):
-            d = np.abs(field[tuple(s)] - exact[tuple(s)])[cross]
+    for a, b in _EDGE_ENDS:
+        cross = pos[a] != pos[b]
+        for end in (a, b):
+            d = np.abs(field[end] - exact[end])[cross]
             if d.size:
                 worst = max(worst, float(d.max()))
     return worst
 
 
+def _edge_ends(axis: int) -> tuple[tuple[slice, ...], tuple[slice, ...]]:
+    lo = tuple(slice(0, -1) if i == axis else slice(None) for i in range(3))
+    hi = tuple(slice(1, None) if i == axis else slice(None) for i in range(3))
+    return lo, hi
+
+
+# the grid's edges along each axis, as the index of their two ends
+_EDGE_ENDS = tuple(_edge_ends(axis) for axis in range(3))
 _CUBE = np.ones((3, 3, 3), bool)
 _ALL_CENTRES = np.stack(np.meshgrid(*[np.arange(R)] * 3, indexing="ij"), -1).reshape(-1, 3)
 

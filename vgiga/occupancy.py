@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from vgiga.models import GraspModel
 from vgiga_proto import grid
 
 
@@ -66,22 +67,20 @@ def best_iou(logits: np.ndarray, labels: np.ndarray) -> dict[str, float]:
             "best_iou_level": level}
 
 
-def model_logits(model_dir: Path, tsdfs: np.ndarray, points: list[np.ndarray]) -> np.ndarray:
-    """Occupancy logits of model version `model_dir` at each scene's points."""
-    from vgiga.checkpoint import load_model_version
-
-    m = load_model_version(model_dir)
+def model_logits(model: GraspModel, tsdfs: np.ndarray, points: list[np.ndarray]
+                 ) -> np.ndarray:
+    """Occupancy logits of `model` at each scene's points (metres)."""
     out = []
     with torch.inference_mode():
         for tsdf, pts in zip(tsdfs, points, strict=True):
-            planes = m.model.encode(torch.from_numpy(tsdf.astype(np.float32))[None])
+            planes = model.encode(torch.from_numpy(tsdf.astype(np.float32))[None])
             p = torch.from_numpy(grid.world_to_normalized(pts.astype(np.float64))
                                  .astype(np.float32))[None]
-            out.append(m.model.occupancy_logits(planes, p)[0].numpy())
+            out.append(model.occupancy_logits(planes, p)[0].numpy())
     return np.concatenate(out)
 
 
-def fit_mesh_level(model_dir: Path, datasets: list[Path], max_scenes: int = 50
+def fit_mesh_level(model: GraspModel, datasets: list[Path], max_scenes: int = 50
                    ) -> dict[str, object]:
     """The occupancy logit level with the best IoU on the samples of `datasets` (fresh
     scenes: validation objects and seeds), and the metrics at logit 0 and at that level."""
@@ -91,7 +90,7 @@ def fit_mesh_level(model_dir: Path, datasets: list[Path], max_scenes: int = 50
     for d in datasets:
         a = read_dataset(Path(d))
         n = min(max_scenes, len(a.scene_ids))
-        logits.append(model_logits(Path(model_dir), a.tsdf[:n], a.occ_points[:n]))
+        logits.append(model_logits(model, a.tsdf[:n], a.occ_points[:n]))
         labels.append(np.concatenate(a.occ_labels[:n]))
         used.append({"dataset": Path(d).resolve().name, "scenes": n})
     lg, lb = np.concatenate(logits), np.concatenate(labels).astype(bool)

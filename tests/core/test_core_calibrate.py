@@ -143,7 +143,7 @@ def test_calibrate_fits_the_mesh_level_on_fresh_scenes(tiny_dataset, tmp_path, c
     from vgiga.dataset import read_dataset
 
     a = read_dataset(fresh)
-    lg = model_logits(out, a.tsdf, a.occ_points)
+    lg = model_logits(v.model, a.tsdf, a.occ_points)
     labels = np.concatenate(a.occ_labels)
     best = occupancy_metrics(lg, labels)
     assert entry["after"]["iou"] == pytest.approx(best["best_iou"])
