@@ -36,6 +36,7 @@ if TYPE_CHECKING:
         ModelRef,
         ModelVersionInfo,
         Quaternion,
+        RejectedVersion,
         ReloadResult,
         Vec3,
         VersionChange,
@@ -49,13 +50,15 @@ _WHERE = {
         "Unavailable", "VgigaError")},
     **{name: "types" for name in (
         "DepthView", "DetectResponse", "Grasp", "Mesh", "ModelInfo", "ModelList", "ModelRef",
-        "ModelVersionInfo", "Quaternion", "ReloadResult", "Vec3", "VersionChange")},
+        "ModelVersionInfo", "Quaternion", "RejectedVersion", "ReloadResult", "Vec3",
+        "VersionChange")},
 }
 
 __all__ = [
     "CheckpointRejected", "Client", "ConnectionFailed", "DeadlineExceeded", "DepthView",
     "DetectResponse", "Grasp", "InvalidRequest", "Mesh", "ModelInfo", "ModelList", "ModelRef",
-    "ModelVersionInfo", "NotFound", "PermissionDenied", "Quaternion", "ReloadResult",
+    "ModelVersionInfo", "NotFound", "PermissionDenied", "Quaternion", "RejectedVersion",
+    "ReloadResult",
     "RequestTooLarge", "ServerError", "Unauthenticated", "Unavailable", "Vec3",
     "VersionChange", "VgigaError",
 ]

@@ -158,6 +158,12 @@ def format_models(ml: ModelList) -> str:
             kind = "stochastic" if v.stochastic else "deterministic"
             width = "predicts width" if v.predicts_width else "no width"
             lines.append(f"  version {v.version}  {v.digest[:12]}  {kind}, {width}")
+    for name in ml.loading:
+        lines.append(f"{name}: still loading")
+    for r in ml.rejected:
+        lines.append(f"{r.name} version {r.version}: rejected: {r.reason}")
+    for name, folder in ml.skipped_folders:
+        lines.append(f"{name}/{folder}: skipped (not a version number)")
     return "\n".join(lines) if lines else "no models loaded"
 
 

@@ -40,6 +40,7 @@ from vgiga_client.types import (
     ModelRef,
     ModelVersionInfo,
     Quaternion,
+    RejectedVersion,
     ReloadResult,
     Vec3,
     VersionChange,
@@ -339,7 +340,11 @@ class _Rest:
 
     def models(self) -> ModelList:
         return self._read(self._call("GET", "/models"), lambda d: ModelList(
-            [_model_from_json(m) for m in d["models"]], d.get("default_model")))
+            [_model_from_json(m) for m in d["models"]], d.get("default_model"),
+            list(d.get("loading", [])),
+            [RejectedVersion(r["name"], r["version"], r.get("reason", ""))
+             for r in d.get("rejected", [])],
+            [(f["name"], f["folder"]) for f in d.get("skipped_folders", [])]))
 
     def model(self, name: str) -> ModelInfo:
         return self._read(self._call("GET", f"/models/{_quote(name)}"), _model_from_json)
@@ -435,7 +440,10 @@ class _Grpc:
 
     def models(self) -> ModelList:
         r = self._call(self.stub.ListModels, vgiga_pb2.ListModelsRequest())
-        return ModelList([_model_from_proto(m) for m in r.models], r.default_model or None)
+        return ModelList([_model_from_proto(m) for m in r.models], r.default_model or None,
+                         list(r.loading),
+                         [RejectedVersion(x.name, x.version, x.reason) for x in r.rejected],
+                         [(f.name, f.folder) for f in r.skipped_folders])
 
     def model(self, name: str) -> ModelInfo:
         return _model_from_proto(self._call(self.stub.GetModel,

@@ -114,9 +114,23 @@ class ModelInfo:
 
 
 @dataclass(frozen=True)
+class RejectedVersion:
+    """A version folder on the server's disk that failed its checks (not served)."""
+    name: str
+    version: int
+    reason: str
+
+
+@dataclass(frozen=True)
 class ModelList:
     models: list[ModelInfo]
     default_model: str | None
+    # models the server has still to load just after it started: asking for one gets
+    # `Unavailable` (retry) until it is listed in `models`
+    loading: list[str] = field(default_factory=list)
+    rejected: list[RejectedVersion] = field(default_factory=list)
+    # (model, folder) pairs whose folder is not a version number, so not served
+    skipped_folders: list[tuple[str, str]] = field(default_factory=list)
 
 
 @dataclass(frozen=True)

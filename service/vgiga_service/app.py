@@ -140,14 +140,20 @@ class Service:
         default = self.repository.default_model
         names = self.repository.model_names()
         changes: list[Change] = []
-        for name in sorted(names, key=lambda n: n != default):
-            try:
-                changes += self.repository.reload(name)
-            except ServiceError as exc:  # the folder went away meanwhile
-                log.warning("model %s: %s", name, exc.message)
-            self._record_changes(changes)
-            if after_each is not None:
-                after_each()
+        # until its turn comes, a model is listed as loading and its requests are told to
+        # retry, not that it does not exist
+        self.repository.expect_loading(names)
+        try:
+            for name in sorted(names, key=lambda n: n != default):
+                try:
+                    changes += self.repository.reload(name)
+                except ServiceError as exc:  # the folder went away meanwhile
+                    log.warning("model %s: %s", name, exc.message)
+                self._record_changes(changes)
+                if after_each is not None:
+                    after_each()
+        finally:
+            self.repository.expect_loading(())
         return changes
 
     @property

@@ -162,7 +162,10 @@ class GraspDetectionServicer(vgiga_pb2_grpc.GraspDetectionServicer, _Guarded):
             d = self.service.repository.describe()
             return vgiga_pb2.ListModelsResponse(
                 models=[model_info_proto(m) for m in d["models"]],
-                default_model=d["default_model"] or ""), None
+                default_model=d["default_model"] or "", loading=d["loading"],
+                rejected=[vgiga_pb2.RejectedVersion(**r) for r in d["rejected"]],
+                skipped_folders=[vgiga_pb2.SkippedFolder(**f)
+                                 for f in d["skipped_folders"]]), None
 
         return await self.guard("ListModels", context, call)
 
@@ -225,6 +228,8 @@ class InferenceServicer(oip_pb2_grpc.GRPCInferenceServiceServicer, _Guarded):
     async def ModelReady(self, request: oip_pb2.ModelReadyRequest,  # noqa: N802
                          context: grpc.aio.ServicerContext) -> oip_pb2.ModelReadyResponse:
         async def call() -> Any:  # an unknown model or version: NOT_FOUND, as OIP servers
+            if request.name in self.service.repository.loading():  # known, not ready yet
+                return oip_pb2.ModelReadyResponse(ready=False), None
             self.service.repository.resolve(request.name, parse_version(request.version))
             return oip_pb2.ModelReadyResponse(ready=not self.service.draining), None
 

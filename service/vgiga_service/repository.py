@@ -22,7 +22,7 @@ import logging
 import re
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
@@ -193,6 +193,9 @@ class ModelRepository:
         self._locks: dict[str, threading.Lock] = {}  # one reload per model at a time
         self._locks_guard = threading.Lock()
         self._swap_lock = threading.Lock()  # the snapshot's read-modify-write; never slow
+        # models the start-up load has still to go through (`expect_loading`): a request
+        # for one is "retry soon", not "no such model"
+        self._pending: frozenset[str] = frozenset()
 
     def _lock(self, name: str) -> threading.Lock:
         with self._locks_guard:
@@ -280,6 +283,18 @@ class ModelRepository:
 
     # --- loading ------------------------------------------------------------------------
 
+    def expect_loading(self, names: Iterable[str]) -> None:
+        """Mark models the caller is about to load one after another (the server's start-up
+        load): until its `reload` ends, a model among them that serves nothing yet is
+        listed as loading, and a request for it is UNAVAILABLE (retry) rather than
+        NOT_FOUND."""
+        with self._swap_lock:
+            self._pending = frozenset(names)
+
+    def loading(self) -> list[str]:
+        """Models on their way in: marked by `expect_loading`, not yet through `reload`."""
+        return sorted(self._pending - set(self._snapshot))
+
     def load_all(self) -> list[Change]:
         """(Re)scan every model; used at start-up and on SIGHUP."""
         changes: list[Change] = []
@@ -322,6 +337,7 @@ class ModelRepository:
                 else:
                     snapshot.pop(name, None)
                 self._snapshot = snapshot  # the atomic swap
+                self._pending = self._pending - {name}
             return changes
 
     def _reload_version(self, name: str, version: int, path: Path, old: LoadedVersion | None
@@ -402,9 +418,7 @@ class ModelRepository:
                                    retry_after=5.0)
         versions = snapshot.get(name)
         if not versions:
-            known = ", ".join(sorted(snapshot)) or "none"
-            raise ServiceError(ErrorKind.NOT_FOUND, f"model {name!r} is not loaded (loaded "
-                               f"models: {known})", field="model")
+            raise self._not_loaded(name, snapshot)
         if version is None:
             return versions[max(versions)]
         if version not in versions:
@@ -412,6 +426,16 @@ class ModelRepository:
             raise ServiceError(ErrorKind.NOT_FOUND, f"model {name!r} has no version {version} "
                                f"(loaded versions: {known})", field="version")
         return versions[version]
+
+    def _not_loaded(self, name: str, snapshot: Mapping[str, Any]) -> ServiceError:
+        """A request for a model that serves nothing: still loading (retry), else unknown."""
+        if name in self._pending:
+            return ServiceError(ErrorKind.UNAVAILABLE, f"model {name!r} is still loading (the "
+                                "server loads its models one after another after it starts; "
+                                "GET /models lists it under loading)", retry_after=5.0)
+        known = ", ".join(sorted(snapshot)) or "none"
+        return ServiceError(ErrorKind.NOT_FOUND, f"model {name!r} is not loaded (loaded "
+                            f"models: {known})", field="model")
 
     @property
     def ready(self) -> bool:
@@ -424,11 +448,10 @@ class ModelRepository:
         return self._snapshot
 
     def describe_model(self, name: str) -> dict:
-        versions = self._snapshot.get(name)
+        snapshot = self._snapshot
+        versions = snapshot.get(name)
         if not versions:
-            known = ", ".join(sorted(self._snapshot)) or "none"
-            raise ServiceError(ErrorKind.NOT_FOUND, f"model {name!r} is not loaded (loaded "
-                               f"models: {known})", field="model")
+            raise self._not_loaded(name, snapshot)
         return {"name": name, "latest_version": max(versions),
                 "is_default": name == self.default_model,
                 "versions": [versions[v].describe() for v in sorted(versions)]}
@@ -436,6 +459,7 @@ class ModelRepository:
     def describe(self) -> dict:
         return {"default_model": self.default_model,
                 "models": [self.describe_model(n) for n in sorted(self._snapshot)],
+                "loading": self.loading(),
                 "rejected": [{"name": c.name, "version": c.version, "reason": c.reason}
                              for c in self.rejected()],
                 "skipped_folders": [{"name": n, "folder": f}

@@ -337,7 +337,10 @@ def _add_oip_routes(app: FastAPI, service: Service, limit: int) -> None:
         return _json_response(metadata(name, version))
 
     def model_ready(name: str, version: str | None) -> Response:
-        # an unknown model or version is 404 (ServiceError NOT_FOUND), as OIP servers answer
+        # an unknown model or version is 404 (ServiceError NOT_FOUND), as OIP servers answer;
+        # one still loading after start-up is known and not ready
+        if name in service.repository.loading():
+            return _json_response({"name": name, "ready": False}, 503)
         service.repository.resolve(name, parse_version(version))
         ready = not service.draining
         return _json_response({"name": name, "ready": ready}, 200 if ready else 503)

@@ -58,23 +58,37 @@ FATAL = errors.VgigaError
 
 
 
-def _models_when_ready(client: Client) -> ModelList:
-    """The server's model listing once it is ready: a server that has just started opens
-    its ports at once and loads its models in the background, and its listing is not
-    complete before then (a not-ready server is one worth waiting for)."""
+def _models_when_ready(client: Client, names: Sequence[str]) -> ModelList:
+    """The server's model listing once it is ready and has loaded the models `names`: a
+    server that has just started opens its ports at once and loads its models in the
+    background, the default first, and lists the others under `loading` until they are
+    in (a not-ready server, or a model still loading, is one worth waiting for)."""
     if not client.ready():
         raise errors.Unavailable("the server is not ready yet (loading its models)",
                                  code="unavailable")
-    return client.models()
+    listing = client.models()
+    waiting = [n for n in names if n in listing.loading]
+    if waiting:
+        raise errors.Unavailable(f"the server is still loading {', '.join(waiting)}",
+                                 code="unavailable")
+    return listing
+
+
+def _rejected_note(listing: ModelList, name: str, version: int | None = None) -> str:
+    why = [f"version {r.version}: {r.reason}" for r in listing.rejected
+           if r.name == name and version in (None, r.version)]
+    return f" (rejected on the server: {'; '.join(why)})" if why else ""
 
 
 def resolve_models(cfg: RunSettings) -> list[ModelRef]:
-    """Check the requested models against the server (waiting for it to come up) and
-    name the default model when none was given."""
+    """Check the requested models against the server (waiting for it to come up and to
+    load them) and name the default model when none was given."""
+    names = [parse_model_spec(spec)[0] for spec in cfg.models]
     with Client(cfg.server, transport=cfg.transport, timeout=cfg.request_timeout_s) as client:
-        listing = retry_call(lambda: _models_when_ready(client), initial_s=cfg.retry_initial_s,
-                             max_s=cfg.retry_max_s, budget_s=cfg.retry_budget_s,
-                             retryable=RETRYABLE, on_retry=say_retry)
+        listing = retry_call(lambda: _models_when_ready(client, names),
+                             initial_s=cfg.retry_initial_s, max_s=cfg.retry_max_s,
+                             budget_s=cfg.retry_budget_s, retryable=RETRYABLE,
+                             on_retry=say_retry)
     available = {m.name: m for m in listing.models}
     specs = cfg.models or [listing.default_model]
     refs = []
@@ -82,13 +96,12 @@ def resolve_models(cfg: RunSettings) -> list[ModelRef]:
         name, version = parse_model_spec(spec)
         if name not in available:
             raise EvaluationError(f"the server has no model {name!r}; it serves: "
-                                  f"{', '.join(sorted(available)) or 'nothing'} (a server "
-                                  "that has just started may still be loading a model other "
-                                  "than its default: see its /models)")
+                                  f"{', '.join(sorted(available)) or 'nothing'}"
+                                  + _rejected_note(listing, name))
         versions = [v.version for v in available[name].versions]
         if version is not None and version not in versions:
             raise EvaluationError(f"model {name!r} has no version {version}; the server has "
-                                  f"{versions}")
+                                  f"{versions}" + _rejected_note(listing, name, version))
         serving = version if version is not None else max(versions, default=None)
         digest = next((v.digest for v in available[name].versions if v.version == serving),
                       None)
