@@ -125,5 +125,7 @@ def register(add: Callable[..., argparse.ArgumentParser]) -> None:
     p.add_argument("--rounds", type=int, default=3, help="rounds per seed and scene kind")
     p.add_argument("--seeds", type=int, nargs="+", default=[0], help="evaluation seeds")
     p.add_argument("--workers", type=int, default=2, help="simulation worker processes")
+    evaluate_cli.add_objects_argument(p)
+    evaluate_cli.add_observation_arguments(p)
     p.add_argument("--grpc", action="store_true", help="talk to the server over gRPC")
     p.add_argument("--quiet", action="store_true", help="no progress bars")

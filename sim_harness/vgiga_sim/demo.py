@@ -97,8 +97,10 @@ class ServerProcess:
 
 def run_demo(models_dir: Path, out: Path, scenes: list[str], rounds: int, seeds: list[int],
              workers: int, ready_timeout_s: float = 180.0, progress: bool = True,
-             transport: str = "rest") -> dict[str, Any]:
-    """Serve `models_dir`, evaluate its default model on each scene kind; returns
+             transport: str = "rest", object_set: str | None = None, view: str = "side",
+             input_kind: str = "tsdf") -> dict[str, Any]:
+    """Serve `models_dir`, evaluate its default model on each scene kind (on `object_set`,
+    None = the benchmark's default, seen from `view`, sent as `input_kind`); returns
     {scene kind: summary} (the summary of `run_evaluation`)."""
     from vgiga_sim.evaluate import EvalConfig, format_summary, run_evaluation
     from vgiga_sim.files import atomic_write
@@ -122,7 +124,9 @@ def run_demo(models_dir: Path, out: Path, scenes: list[str], rounds: int, seeds:
             print(f"[demo] clutter removal, {kind}: {len(seeds)} seed(s) x {rounds} round(s)",
                   flush=True)
             url = server.url if transport == "rest" else f"grpc://127.0.0.1:{server.grpc_port}"
-            cfg = EvalConfig(server=url, out=str(out / kind), scene=kind,
+            cfg = EvalConfig(server=url, out=str(out / _folder(kind, object_set, view,
+                                                                 input_kind)),
+                             scene=kind, object_set=object_set, view=view, input=input_kind,
                              rounds=rounds, seeds=seeds, workers=workers,
                              progress=progress, transport=transport)
             results[kind] = run_evaluation(cfg)
@@ -132,9 +136,24 @@ def run_demo(models_dir: Path, out: Path, scenes: list[str], rounds: int, seeds:
     atomic_write(out / "demo_summary.json", json.dumps(results, indent=2))
     print(f"[demo] done in {time.monotonic() - t0:.0f} s", flush=True)
     for kind in scenes:
-        print(f"[demo] {kind}: report {out / kind / 'report.md'}, "
-              f"figures {out / kind / 'figures'}", flush=True)
+        where = out / _folder(kind, object_set, view, input_kind)
+        print(f"[demo] {kind}: report {where / 'report.md'}, figures {where / 'figures'}",
+              flush=True)
     return results
+
+
+def _folder(kind: str, object_set: str | None, view: str, input_kind: str) -> str:
+    """A scene kind's output folder: its name, plus what differs from the defaults, so that
+    a rerun with other objects or cameras starts its own rounds (a folder resumes only the
+    protocol it was started with)."""
+    parts = [kind]
+    if object_set is not None:
+        parts.append(object_set.replace("/", "-"))
+    if view != "side":
+        parts.append(view)
+    if input_kind != "tsdf":
+        parts.append(input_kind)
+    return "-".join(parts)
 
 
 def _default_version(info: Any) -> tuple[str, int | None]:
@@ -155,7 +174,8 @@ def demo_command(args: argparse.Namespace) -> int:
         for scene in args.scenes:
             EvalConfig.from_dict({"server": "", "out": str(Path(args.out) / scene),
                                   "scene": scene, "rounds": args.rounds, "seeds": args.seeds,
-                                  "workers": args.workers})
+                                  "workers": args.workers, "object_set": args.objects,
+                                  "view": args.view, "input": args.input})
         if (blocked := not_a_folder(Path(args.out))) is not None:
             raise ValueError(blocked)
     except (FileNotFoundError, ValueError) as exc:
@@ -163,7 +183,8 @@ def demo_command(args: argparse.Namespace) -> int:
         return 2
     try:
         run_demo(models, Path(args.out), args.scenes, args.rounds, args.seeds, args.workers,
-                 progress=not args.quiet, transport="grpc" if args.grpc else "rest")
+                 progress=not args.quiet, transport="grpc" if args.grpc else "rest",
+                 object_set=args.objects, view=args.view, input_kind=args.input)
     except (RuntimeError, TimeoutError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

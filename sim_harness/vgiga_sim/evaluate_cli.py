@@ -38,14 +38,29 @@ def split_selection(split: str | None, objects: str | None, seeds: list[int] | N
     return objects, list(seeds)
 
 
+def add_objects_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--objects", default=None, metavar="SET",
+                   help="object set; unset = the household test objects of the scene kind "
+                        "(household/test; blocks = the procedural set, e.g. pile/test)")
+
+
+def add_observation_arguments(p: argparse.ArgumentParser) -> None:
+    """What the server is sent: from which cameras, as a TSDF or as depth images."""
+    p.add_argument("--view", default="side", choices=["side", "random", "multi"],
+                   help="observation cameras: side (the training side view, default), random "
+                        "(one camera on the cap above the workspace, a new one per "
+                        "observation) or multi (three cap cameras fused); docs/simulation.md")
+    p.add_argument("--input", default="tsdf", choices=["tsdf", "depth"],
+                   help="send the harness's fused TSDF (default) or the depth images, so "
+                        "that the server's fusion is what is measured")
+
+
 def _add_server_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--server", default=None,
                    help="server address: http://HOST:PORT for REST, HOST:PORT with --grpc")
     p.add_argument("--grpc", action="store_true", help="talk gRPC instead of REST")
     p.add_argument("--scene", default="pile", choices=["pile", "packed"], help="scene kind")
-    p.add_argument("--objects", default=None, metavar="SET",
-                   help="object set; unset = the household test objects of the scene kind "
-                        "(household/test; blocks = the procedural set, e.g. pile/test)")
+    add_objects_argument(p)
     p.add_argument("--model", action="append", default=[], metavar="NAME[:VERSION]",
                    help="model to evaluate; repeat for several; none = the server's "
                         "default model, latest version")
@@ -68,13 +83,7 @@ def add_evaluate_arguments(p: argparse.ArgumentParser) -> None:
                         "executed, so 0.5 is GIGA's --force --best protocol (the best grasp "
                         ">= 0.9, else the best >= 0.5); a round ends when none is left")
     p.add_argument("--rounds", type=int, default=100, help="rounds per seed")
-    p.add_argument("--view", default="side", choices=["side", "random", "multi"],
-                   help="observation cameras: side (the training side view, default), random "
-                        "(one camera on the cap above the workspace, a new one per "
-                        "observation) or multi (three cap cameras fused); docs/simulation.md")
-    p.add_argument("--input", default="tsdf", choices=["tsdf", "depth"],
-                   help="send the harness's fused TSDF (default) or the depth images, so "
-                        "that the server's fusion is what is measured")
+    add_observation_arguments(p)
     p.add_argument("--split", default=None, choices=sorted(SPLIT_SEEDS),
                    help="validation: the household validation objects on the validation "
                         f"seeds {list(VALIDATION_SEEDS)} (make every choice here); test: the "
