@@ -16,6 +16,7 @@ import json
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -80,6 +81,24 @@ def per_seed_table(summary: Mapping[str, Mapping[str, object]]) -> str:
             lines.append(
                 f"| {model} | {seed} | {s['gsr']['val'][i]:.2f} | {s['dr']['val'][i]:.2f} | "
                 f"{ps['rounds']} | {ps['attempts']} | {ps['successes']} | {ps['objects']} |")
+    return "\n".join(lines) + "\n"
+
+
+def per_object_table(summary: Mapping[str, Mapping[str, Any]]) -> str | None:
+    """Markdown table: one row per object aimed at, per model its successes / attempts
+    and GSR; None when no model's rounds record targets."""
+    models = {m: s["per_object"] for m, s in summary.items() if s.get("per_object")}
+    if not models:
+        return None
+    names = sorted({n for t in models.values() for n in t})
+    lines = ["| Object | " + " | ".join(models) + " |", "|---" * (len(models) + 1) + "|"]
+    for name in names:
+        cells = []
+        for t in models.values():
+            c = t.get(name)
+            cells.append("" if c is None else f"{c['successes']} / {c['attempts']} "
+                         f"({100.0 * c['successes'] / c['attempts']:.0f} %)")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -295,7 +314,8 @@ def write_report(out: Path, merge: Sequence[Path] = ()) -> Path:
         parts.append(
             f"Scene `{cfg['scene']}`, object set `{object_set}`, noise `{cfg['noise']}`, "
             f"{cfg['rounds']} rounds × seeds {cfg['seeds']}, {cfg['num_objects']} objects per "
-            f"round, single side view, stop after {cfg['max_consecutive_failures']} "
+            f"round, view `{cfg.get('view', 'side')}`, input `{cfg.get('input', 'tsdf')}`, "
+            f"stop after {cfg['max_consecutive_failures']} "
             f"consecutive failures. Server `{cfg['server']}` ({cfg['transport']}). "
             f"GSR and DR in percent, mean ± population std over seeds.\n")
         incomplete = {m: s["missing_rounds"] for m, s in summary.items() if s["missing_rounds"]}
@@ -305,6 +325,9 @@ def write_report(out: Path, merge: Sequence[Path] = ()) -> Path:
         parts.append("## Table I\n\n" + table_one(load_results([*merge, out])))
         parts.append("## Per seed\n\n" + per_seed_table(summary))
         parts.append(f"![per seed]({plot_per_seed(summary, out / 'per_seed.png').name})\n")
+        if (objects := per_object_table(summary)) is not None:
+            parts.append("## Per object\n\nGrasp attempts by the object nearest the grasp "
+                         "centre before the grasp: successes / attempts (GSR).\n\n" + objects)
         lines = ["| Model | Versions answering | Mean detect latency (ms) | "
                  "Mean round time (s) | Round ends |", "|---|---|---|---|---|"]
         for m, s in summary.items():

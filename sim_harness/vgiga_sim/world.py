@@ -205,6 +205,26 @@ class World:
     def num_objects(self) -> int:
         return len(self.objects)
 
+    def nearest_object(self, point: np.ndarray, within: float = 0.05) -> ObjectInstance | None:
+        """The object whose collision geometry is closest to `point` (world frame, m), if
+        one is within `within` metres (a point inside an object is at negative distance):
+        what a grasp at that point was aimed at. A query shape, no body: the simulation is
+        not touched."""
+        c = self._client
+        probe = c.createCollisionShape(pybullet.GEOM_SPHERE, radius=1e-4)
+        try:
+            best: tuple[float, ObjectInstance] | None = None
+            for body, inst in self.objects.items():
+                hits = c.getClosestPoints(bodyA=body, bodyB=-1, distance=within,
+                                          collisionShapeB=probe,
+                                          collisionShapePositionB=[float(v) for v in point])
+                for hit in hits:
+                    if best is None or hit[8] < best[0]:
+                        best = (hit[8], inst)
+        finally:
+            c.removeCollisionShape(probe)
+        return None if best is None else best[1]
+
     # -- state ------------------------------------------------------------------------
     def save_state(self) -> int:
         """Snapshot positions, velocities and joint states of every body (in memory).

@@ -190,3 +190,33 @@ def test_sim_gripper_survives_a_world_reset(box_world) -> None:
     world.reset(1)
     out = gripper.execute(Transform(TOP_DOWN, np.array([0.15, 0.15, 0.15])))
     assert out.reason is Outcome.SLIPPED_OR_EMPTY
+
+
+def test_sim_nearest_object_names_the_aimed_object_and_changes_no_trial() -> None:
+    """Two identical worlds of two boxes: in one the harness asks which object a grasp is
+    aimed at (as the benchmark does before each grasp); both trials end the same, to the
+    last bit of every pose."""
+    half = _box_half_extents(BOX)
+    poses, outcomes = [], []
+    pose = Transform(TOP_DOWN * Rotation.from_euler("z", 0.3),
+                     np.array([0.152, 0.149, grid.TABLE_HEIGHT + 2 * half[2] + 0.015]))
+    for ask in (False, True):
+        with World(0) as world:
+            for name, xy in ((BOX, (0.15, 0.15)), ("box_05", (0.06, 0.22))):
+                h = _box_half_extents(name)
+                world.add_object(ObjectModel(name, f"primitives:{name}.obj"), 1.0,
+                                 Transform.from_translation([*xy, grid.TABLE_HEIGHT + h[2]]))
+            world.wait_for_objects_to_rest()
+            gripper = Gripper(world)
+            if ask:
+                aimed = world.nearest_object(pose.translation)
+                assert aimed is not None and aimed.model.name == BOX
+                top = grid.TABLE_HEIGHT + 2 * _box_half_extents("box_05")[2]
+                near_other = world.nearest_object(np.array([0.06, 0.22, top + 0.01]))
+                assert near_other is not None and near_other.model.name == "box_05"
+                assert world.nearest_object(np.array([0.28, 0.02, 0.25])) is None
+            outcomes.append(gripper.execute(pose, remove=True, allow_contact=True))
+            poses.append([world.client.getBasePositionAndOrientation(b)
+                          for b in sorted(world.objects)])
+    assert outcomes[0] == outcomes[1] and outcomes[0].success
+    assert poses[0] == poses[1]

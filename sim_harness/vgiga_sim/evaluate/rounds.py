@@ -189,6 +189,8 @@ class RoundRunner:
                 break
             g = resp.grasps[0]
             pose = Transform.from_pose(g.position, g.orientation)
+            aimed = self.world.nearest_object(np.asarray(g.position, float))
+            names = {b: inst.model.name for b, inst in self.world.objects.items()}
             t0 = time.perf_counter()
             outcome = self.gripper.execute(pose, remove=True, allow_contact=True)
             phases["execute"] += time.perf_counter() - t0
@@ -207,6 +209,10 @@ class RoundRunner:
                 "sample": int(g.sample),
                 "success": success,
                 "outcome": outcome.reason.name.lower(),
+                # the object nearest the grasp centre before the grasp (None: nothing within
+                # 5 cm), and the one lifted (None: nothing held)
+                "target": None if aimed is None else aimed.model.name,
+                "lifted": names.get(outcome.grasped_body) if success else None,
                 "measured_width": float(outcome.width),
                 "num_grasps": len(resp.grasps),
                 "model_name": resp.model.name,

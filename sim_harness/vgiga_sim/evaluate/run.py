@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from contextlib import closing
 from pathlib import Path
 from typing import Any
@@ -143,8 +143,24 @@ def summarize(out: Path, cfg: EvalConfig, models: list[ModelRef]) -> dict[str, A
         s["requests"] = len(reqs)
         s["round_seconds_mean"] = float(np.mean([rec["seconds"] for rec in recs.values()]))
         s["end_reasons"] = dict(sorted(ends.items()))
+        s["per_object"] = per_object(recs.values())
         summary[model.label] = s
     return summary
+
+
+def per_object(recs: Iterable[dict[str, Any]]) -> dict[str, dict[str, int]]:
+    """Grasp attempts and successes per object aimed at (the object nearest the grasp
+    centre; "(none)" when nothing was within 5 cm), over the steps that record it (rounds
+    run before the harness recorded targets have none)."""
+    tally: dict[str, dict[str, int]] = {}
+    for rec in recs:
+        for step in rec["steps"]:
+            if "target" not in step:
+                continue
+            t = tally.setdefault(step["target"] or "(none)", {"attempts": 0, "successes": 0})
+            t["attempts"] += 1
+            t["successes"] += int(step["success"])
+    return dict(sorted(tally.items()))
 
 
 def finish(out: Path, cfg: EvalConfig, models: list[ModelRef], merge: Sequence[Path] = ()
