@@ -160,6 +160,14 @@ class Service:
     def ready(self) -> bool:
         return not self.draining and self.repository.ready
 
+    def model_ready(self, name: str, version: int | None) -> bool:
+        """OIP's model readiness: a model still loading after start-up is known and not
+        ready; an unknown model or version raises NOT_FOUND, as OIP servers answer."""
+        if name in self.repository.loading():
+            return False
+        self.repository.resolve(name, version)
+        return not self.draining
+
     async def detect(self, call: Call, decode: Callable[[], DetectRequest]) -> DetectOutcome:
         """The one detect pipeline: `decode()` the transport's request (a `FieldError`
         is 422 naming the field), run it on the version it names (or the default,

@@ -227,11 +227,9 @@ class InferenceServicer(oip_pb2_grpc.GRPCInferenceServiceServicer, _Guarded):
 
     async def ModelReady(self, request: oip_pb2.ModelReadyRequest,  # noqa: N802
                          context: grpc.aio.ServicerContext) -> oip_pb2.ModelReadyResponse:
-        async def call() -> Any:  # an unknown model or version: NOT_FOUND, as OIP servers
-            if request.name in self.service.repository.loading():  # known, not ready yet
-                return oip_pb2.ModelReadyResponse(ready=False), None
-            self.service.repository.resolve(request.name, parse_version(request.version))
-            return oip_pb2.ModelReadyResponse(ready=not self.service.draining), None
+        async def call() -> Any:
+            return oip_pb2.ModelReadyResponse(ready=self.service.model_ready(
+                request.name, parse_version(request.version))), None
 
         return await self.guard("ModelReady", context, call)
 

@@ -337,12 +337,7 @@ def _add_oip_routes(app: FastAPI, service: Service, limit: int) -> None:
         return _json_response(metadata(name, version))
 
     def model_ready(name: str, version: str | None) -> Response:
-        # an unknown model or version is 404 (ServiceError NOT_FOUND), as OIP servers answer;
-        # one still loading after start-up is known and not ready
-        if name in service.repository.loading():
-            return _json_response({"name": name, "ready": False}, 503)
-        service.repository.resolve(name, parse_version(version))
-        ready = not service.draining
+        ready = service.model_ready(name, parse_version(version))
         return _json_response({"name": name, "ready": ready}, 200 if ready else 503)
 
     @app.get("/v2/models/{name}/ready", tags=["OIP v2"])

@@ -16,7 +16,7 @@ from serverproc import FAST, demo_grid, start_server, write_version
 from test_service_repository import hostile_copy
 
 from vgiga_client import Client, errors
-from vgiga_proto import vgiga_pb2, vgiga_pb2_grpc
+from vgiga_proto import oip_pb2, oip_pb2_grpc, vgiga_pb2, vgiga_pb2_grpc
 
 
 def _listing(c: httpx.Client) -> dict:
@@ -42,6 +42,7 @@ def test_models_still_loading_are_listed_and_waited_for(tmp_path: Path) -> None:
         c = httpx.Client(base_url=s.url, timeout=60)
         channel = grpc.insecure_channel(f"127.0.0.1:{s.grpc_port}")
         stub = vgiga_pb2_grpc.GraspDetectionStub(channel)
+        oip = oip_pb2_grpc.GRPCInferenceServiceStub(channel)
         polls: list[dict] = []
         giga_was_loading = False
         deadline = time.monotonic() + 240
@@ -59,6 +60,9 @@ def test_models_still_loading_are_listed_and_waited_for(tmp_path: Path) -> None:
                 assert (ready.status_code, ready.json()["ready"]) == (503, False)
                 g = stub.ListModels(vgiga_pb2.ListModelsRequest(), timeout=30)
                 assert "giga" in g.loading or "giga" in [m.name for m in g.models]
+                if "giga" in g.loading:  # still: OIP over gRPC says not ready, not NOT_FOUND
+                    r = oip.ModelReady(oip_pb2.ModelReadyRequest(name="giga"), timeout=30)
+                    assert not r.ready
                 # a benchmark asking for giga now waits until it is in
                 refs = resolve_models(RunSettings(server=s.url, out=str(tmp_path / "out"),
                                                   models=["giga"], retry_budget_s=200))
